@@ -1,0 +1,110 @@
+"""Console entry points. User mistakes end in one line on stderr and a non-zero exit."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from .config import PRESETS, Config, load_config
+from .errors import EcogearError
+
+
+def _parser(prog: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (overrides the preset)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                   help="base configuration (default: %(default)s)")
+    return p
+
+
+def _config(args: argparse.Namespace) -> Config:
+    return load_config(args.config, args.preset)
+
+
+def _run(prog: str, body: Callable[[], int | None]) -> int:
+    try:
+        return int(body() or 0)
+    except EcogearError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+
+
+def eval_main(argv: Sequence[str] | None = None) -> int:
+    from .controllers import KNOWN
+
+    p = _parser("ecogear-eval", "Run controllers in closed loop over driving cycles.")
+    p.add_argument("--cycle", action="append", metavar="NAME|CSV",
+                   help="bundled cycle (nedc, wltc3b, udds) or CSV path; repeatable "
+                        "(default: nedc)")
+    p.add_argument("--controller", action="append", choices=KNOWN,
+                   help="repeatable (default: dp, bonmin, rule, rule-tuned)")
+    p.add_argument("--model", metavar="DIR", help="trained model folder (for --controller nn)")
+    p.add_argument("--c-lib", metavar="PATH", help="host shared library (for --controller c)")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--markdown", metavar="PATH", help="write the results table as Markdown")
+    p.add_argument("--plot", metavar="DIR", help="write PNG plots into DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        from .atomic import write_json, write_text
+        from .evaluate import evaluate
+        from .report import format_markdown, format_text
+
+        cfg = _config(args)
+        if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
+            raise EcogearError(f"--plot: {args.plot} exists and is not a folder")
+        res = evaluate(
+            cfg, args.cycle or ["nedc"], args.controller or ["dp", "bonmin", "rule", "rule-tuned"],
+            model_dir=args.model, c_lib=args.c_lib,
+            plot_dir=Path(args.plot) if args.plot else None,
+            show_progress=not args.no_progress,
+        )
+        print(format_text(res))
+        if args.json:
+            write_json(args.json, res)
+        if args.markdown:
+            write_text(args.markdown, format_markdown(res))
+        return 0
+
+    return _run("ecogear-eval", body)
+
+
+def _not_yet(prog: str) -> int:
+    print(f"{prog}: not built yet", file=sys.stderr)
+    return 2
+
+
+def train_main(argv: Sequence[str] | None = None) -> int:
+    return _not_yet("ecogear-train")
+
+
+def codegen_main(argv: Sequence[str] | None = None) -> int:
+    return _not_yet("ecogear-codegen")
+
+
+def bench_main(argv: Sequence[str] | None = None) -> int:
+    return _not_yet("ecogear-bench")
+
+
+def demo_main(argv: Sequence[str] | None = None) -> int:
+    """The main job: everything that exists, end to end on the default configuration."""
+    p = _parser("ecogear-demo", "Run the whole pipeline and write a report.")
+    p.add_argument("--out", metavar="DIR", default="results", help="output folder")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        out = Path(args.out)
+        base = ["--preset", args.preset] + (["--config", args.config] if args.config else [])
+        rc = eval_main(base + ["--cycle", "nedc", "--cycle", "wltc3b", "--cycle", "udds",
+                               "--json", str(out / "eval.json"),
+                               "--markdown", str(out / "eval.md"),
+                               "--plot", str(out / "plots")])
+        return rc
+
+    return _run("ecogear-demo", body)

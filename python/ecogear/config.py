@@ -1,0 +1,258 @@
+"""Typed configuration: one TOML file with sections vehicle, motor, problem, rules, training,
+codegen. Every field has a default (the `default` preset); the `paper` preset switches off
+what goes beyond arXiv 2402.18076. Loading validates names, types and ranges and raises
+EcogearError with one line naming the file and field."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import EcogearError
+
+
+def _pos(**kw: Any) -> Any:
+    """A field that must be > 0."""
+    return field(metadata={"check": "positive"}, **kw)
+
+
+def _nonneg(**kw: Any) -> Any:
+    return field(metadata={"check": "nonnegative"}, **kw)
+
+
+def _unit(**kw: Any) -> Any:
+    """A field in (0, 1]."""
+    return field(metadata={"check": "unit"}, **kw)
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    # Paper Table 1.
+    mass_kg: float = _pos(default=1533.0)
+    rolling_resistance: float = _nonneg(default=0.01)
+    transmission_efficiency: float = _unit(default=0.96)
+    gear_ratios: tuple[float, ...] = _pos(default=(3.4, 1.5))
+    final_drive: float = _pos(default=3.94)
+    aero_coeff_kg_per_m: float = _nonneg(default=0.45864)  # A_v = rho*Cd*Af/2
+    # Not in the paper (see README, "Model parameters"): a compact-car rotating-mass factor
+    # and a 205/55 R16 tyre's dynamic rolling radius.
+    rotating_mass_factor: float = _pos(default=1.05)
+    wheel_radius_m: float = _pos(default=0.30)
+    gravity_mps2: float = _pos(default=9.81)
+
+
+@dataclass(frozen=True)
+class MotorConfig:
+    """An 80 kW / 200 N*m / 12,000 rpm PMSM, the class of the Nissan Leaf (2010) and BMW i3
+    machines. The default efficiency map is generated from the loss model below."""
+
+    peak_torque_nm: float = _pos(default=200.0)
+    peak_power_w: float = _pos(default=80_000.0)
+    max_speed_rpm: float = _pos(default=12_000.0)
+    # Loss model P_loss = k_cu T^2 + k_h w + k_e w^2 + k_w w^3 + P_0 + k_fw (w/w_b - 1)_+^2,
+    # w in rad/s, w_b the base speed peak_power/peak_torque.
+    copper_w_per_nm2: float = _nonneg(default=0.12)
+    hysteresis_w_s_per_rad: float = _nonneg(default=0.35)
+    eddy_w_s2_per_rad2: float = _nonneg(default=4.0e-4)
+    windage_w_s3_per_rad3: float = _nonneg(default=1.0e-7)
+    constant_w: float = _nonneg(default=150.0)
+    field_weakening_w: float = _nonneg(default=800.0)
+    # A user map (CSV: torque_nm, speed_rpm and efficiency or power_w) replaces the loss model
+    # as the "test data" the power polynomial is fitted to. Relative to the config file.
+    map_csv: str = ""
+
+
+@dataclass(frozen=True)
+class ProblemConfig:
+    horizon: int = _pos(default=8)
+    dt_s: float = _pos(default=1.0)
+    # Energy-equivalent cost of one gear change. 1.5 kJ (0.42 Wh) is about the kinetic
+    # energy lost in a 0.3 s torque interruption at 50 km/h plus synchroniser wear; it stops
+    # the MPC from trading a shift for a few joules (gear hunting) without blocking real gains.
+    shift_cost_j: float = _nonneg(default=1500.0)
+    # After a shift the gear is held for at least this long (0 = off).
+    min_dwell_s: float = _nonneg(default=0.0)
+
+
+@dataclass(frozen=True)
+class RulesConfig:
+    """Shift schedule in motor-speed fractions of the speed limit, so it works for any gear
+    count: upshift when the motor would spin faster than (upshift + demand_gain*demand)*limit,
+    downshift when the lower gear would spin slower than that minus hysteresis."""
+
+    upshift_fraction: float = _unit(default=0.35)
+    demand_gain: float = _nonneg(default=0.30)
+    hysteresis_fraction: float = _nonneg(default=0.10)
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    cycles: tuple[str, ...] = ("nedc", "wltc3b", "udds")
+    validation_cycle: str = "nedc"
+    hidden: tuple[int, ...] = _pos(default=(64, 64))
+    softargmax_k: float = _pos(default=10.0)
+    epochs: int = _pos(default=300)
+    learning_rate: float = _pos(default=1e-3)
+    batch_size: int = _pos(default=256)
+    seed: int = 0
+    w_cost: float = _pos(default=1.0)
+    w_binary: float = _nonneg(default=0.05)
+    use_grade: bool = False
+    augment: bool = True
+
+
+@dataclass(frozen=True)
+class CodegenConfig:
+    prefix: str = "ecogear"
+    max_accel_mps2: float = _pos(default=10.0)
+
+
+@dataclass(frozen=True)
+class Config:
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    motor: MotorConfig = field(default_factory=MotorConfig)
+    problem: ProblemConfig = field(default_factory=ProblemConfig)
+    rules: RulesConfig = field(default_factory=RulesConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    codegen: CodegenConfig = field(default_factory=CodegenConfig)
+    # Directory that relative paths (motor.map_csv) are resolved against.
+    base_dir: str = field(default=".", compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("base_dir")
+        return d
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of every field (base_dir excluded)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "default": {},
+    # As in the paper: no shift cost, no dwell, trained on NEDC only.
+    "paper": {
+        "problem": {"shift_cost_j": 0.0, "min_dwell_s": 0.0},
+        "training": {"cycles": ["nedc"], "validation_cycle": "nedc", "augment": False},
+    },
+}
+
+_SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "base_dir"}
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        return f"list of {_type_name(typing.get_args(tp)[0])}"
+    return {float: "number", int: "integer", bool: "boolean", str: "string"}.get(tp, str(tp))
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        if not isinstance(value, list | tuple) or not value:
+            raise EcogearError(f"{where}: expected a non-empty {_type_name(tp)}, got {value!r}")
+        inner = typing.get_args(tp)[0]
+        return tuple(_coerce(v, inner, f"{where}[{i}]") for i, v in enumerate(value))
+    ok = {
+        float: isinstance(value, int | float) and not isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        bool: isinstance(value, bool),
+        str: isinstance(value, str),
+    }[tp]
+    if not ok:
+        raise EcogearError(f"{where}: expected a {_type_name(tp)}, got {value!r}")
+    if tp is float:
+        value = float(value)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise EcogearError(f"{where}: must be finite, got {value!r}")
+    return value
+
+
+def _check_range(value: Any, check: str | None, where: str) -> None:
+    values = value if isinstance(value, tuple) else (value,)
+    for v in values:
+        if check == "positive" and not v > 0:
+            raise EcogearError(f"{where}: must be > 0, got {v!r}")
+        if check == "nonnegative" and not v >= 0:
+            raise EcogearError(f"{where}: must be >= 0, got {v!r}")
+        if check == "unit" and not 0 < v <= 1:
+            raise EcogearError(f"{where}: must be in (0, 1], got {v!r}")
+
+
+def _build_section(cls: type, raw: dict[str, Any], src: str, name: str, base: Any) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    updates: dict[str, Any] = {}
+    for key, value in raw.items():
+        where = f"{src}: {name}.{key}"
+        if key not in fields:
+            raise EcogearError(f"{where}: unknown key (known: {', '.join(fields)})")
+        tp = hints[key]
+        if isinstance(tp, types.UnionType):  # pragma: no cover - no optional fields today
+            tp = typing.get_args(tp)[0]
+        v = _coerce(value, tp, where)
+        _check_range(v, fields[key].metadata.get("check"), where)
+        updates[key] = v
+    return dataclasses.replace(base, **updates)
+
+
+def _apply(cfg: Config, raw: dict[str, Any], src: str) -> Config:
+    sections: dict[str, Any] = {}
+    for name, body in raw.items():
+        if name not in _SECTIONS:
+            raise EcogearError(f"{src}: unknown section [{name}] (known: {', '.join(_SECTIONS)})")
+        if not isinstance(body, dict):
+            raise EcogearError(f"{src}: [{name}] must be a table, got {body!r}")
+        cls = typing.get_type_hints(Config)[name]
+        sections[name] = _build_section(cls, body, src, name, getattr(cfg, name))
+    return dataclasses.replace(cfg, **sections)
+
+
+def _validate(cfg: Config, src: str) -> None:
+    if cfg.problem.horizon > 64:
+        raise EcogearError(f"{src}: problem.horizon: at most 64 steps, got {cfg.problem.horizon}")
+    if len(cfg.vehicle.gear_ratios) > 8:
+        raise EcogearError(f"{src}: vehicle.gear_ratios: at most 8 gears")
+    if list(cfg.vehicle.gear_ratios) != sorted(cfg.vehicle.gear_ratios, reverse=True):
+        raise EcogearError(
+            f"{src}: vehicle.gear_ratios: must be in descending order (1st gear first), "
+            f"got {list(cfg.vehicle.gear_ratios)}"
+        )
+    if not cfg.codegen.prefix.isidentifier() or not cfg.codegen.prefix.isascii():
+        raise EcogearError(f"{src}: codegen.prefix: not a C identifier: {cfg.codegen.prefix!r}")
+    if cfg.training.validation_cycle == "":
+        raise EcogearError(f"{src}: training.validation_cycle: must name a cycle")
+
+
+def load_config(path: str | Path | None = None, preset: str = "default") -> Config:
+    """The preset's config, overridden by the TOML file at `path` if given."""
+    if preset not in PRESETS:
+        raise EcogearError(f"--preset: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    cfg = _apply(Config(), PRESETS[preset], f"preset {preset}")
+    src = f"preset {preset}"
+    if path is not None:
+        p = Path(path)
+        src = str(p)
+        try:
+            raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise EcogearError(f"{p}: config file not found") from None
+        except IsADirectoryError:
+            raise EcogearError(f"{p}: is a directory, expected a TOML file") from None
+        except UnicodeDecodeError:
+            raise EcogearError(f"{p}: not UTF-8 text") from None
+        except tomllib.TOMLDecodeError as e:
+            raise EcogearError(f"{p}: invalid TOML: {e}") from None
+        cfg = _apply(cfg, raw, src)
+        cfg = dataclasses.replace(cfg, base_dir=str(p.resolve().parent))
+    _validate(cfg, src)
+    return cfg

@@ -1,0 +1,97 @@
+"""The controllers `ecogear-eval --controller` knows, built from one context."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from .config import Config
+from .errors import EcogearError
+from .problem import Costs, CycleProblem, Window
+from .solvers.bonmin import BonminWindowSolver
+from .solvers.dp import solve_dp
+from .solvers.rules import RuleController, RuleParams, tune_rules
+from .vehicle import Vehicle
+
+
+class DPController:
+    """Exact MPC: the first gear of the DP-optimal window plan."""
+
+    name = "dp"
+
+    def __init__(self, costs: Costs) -> None:
+        self.costs = costs
+
+    def decide(self, window: Window, gear: int, held_steps: int) -> int:
+        seq, _ = solve_dp(window.table.energy_j, window.table.allowed, gear, self.costs,
+                          held_steps)
+        return int(seq[0])
+
+
+class BonminController:
+    """The same MPC window solved as a MINLP by CasADi + Bonmin."""
+
+    name = "bonmin"
+
+    def __init__(self, horizon: int, num_gears: int, costs: Costs) -> None:
+        self.solver = BonminWindowSolver(horizon, num_gears, costs)
+
+    def decide(self, window: Window, gear: int, held_steps: int) -> int:
+        seq, _ = self.solver.solve(window.table.energy_j, window.table.allowed, gear,
+                                   held_steps)
+        return int(seq[0])
+
+
+@dataclass
+class Context:
+    cfg: Config
+    vehicle: Vehicle
+    costs: Costs
+    training_problems: Callable[[], Sequence[CycleProblem]]
+    model_dir: str | None = None
+    c_lib: str | None = None
+    progress: Callable[[str, int], Callable[[int], None]] | None = None
+    tuned_rule: RuleParams | None = None
+
+
+KNOWN = ("dp", "bonmin", "rule", "rule-tuned", "nn", "c")
+
+
+def build_controller(name: str, ctx: Context):
+    cfg = ctx.cfg
+    if name == "dp":
+        return DPController(ctx.costs)
+    if name == "bonmin":
+        return BonminController(cfg.problem.horizon, ctx.vehicle.num_gears, ctx.costs)
+    if name == "rule":
+        return RuleController(ctx.vehicle, RuleParams.from_config(cfg.rules), "rule")
+    if name == "rule-tuned":
+        if ctx.tuned_rule is None:
+            from .solvers.rules import grid_size
+
+            tick = ctx.progress("tuning rule", grid_size()) if ctx.progress else None
+            ctx.tuned_rule, _ = tune_rules(ctx.vehicle, ctx.training_problems(), ctx.costs,
+                                           tick)
+        return RuleController(ctx.vehicle, ctx.tuned_rule, "rule-tuned")
+    if name == "nn":
+        if ctx.model_dir is None:
+            raise EcogearError("--controller nn: needs --model DIR")
+        from .nn.controller import NNController
+
+        return NNController.from_dir(ctx.model_dir, ctx.vehicle)
+    if name == "c":
+        if ctx.c_lib is None:
+            raise EcogearError("--controller c: needs --c-lib PATH (host shared library)")
+        from .harness import CController
+
+        return CController(ctx.c_lib, ctx.vehicle)
+    raise EcogearError(f"--controller: unknown controller {name!r} (known: {', '.join(KNOWN)})")
+
+
+def full_cycle_optimum(problem: CycleProblem, costs: Costs, initial_gear: int = 0) -> float:
+    """DP over the whole cycle with perfect knowledge: the absolute lower bound (J)."""
+    t = problem.cycle_table
+    _, obj = solve_dp(t.energy_j, t.allowed, initial_gear, costs)
+    return obj
+
+

@@ -1,0 +1,174 @@
+"""Driving cycles: NEDC built from the regulation's table, bundled WLTC 3b and UDDS, user CSVs.
+
+A cycle is a speed trace sampled every dt; step k goes from speed[k] to speed[k+1] with
+constant acceleration, so a cycle of duration D has D/dt steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import EcogearError
+
+KMH = 1 / 3.6
+
+# UN ECE Regulation No. 83, Annex 4a, Table 1: elementary urban cycle (ECE-15), 195 s.
+# (operation, duration s, end speed km/h). Gear changes keep the speed constant.
+_ECE15 = [
+    ("idle", 11, 0), ("accel", 4, 15), ("steady", 8, 15), ("decel", 2, 10),
+    ("decel, clutch disengaged", 3, 0), ("idle", 21, 0),
+    ("accel", 5, 15), ("gear change", 2, 15), ("accel", 5, 32), ("steady", 24, 32),
+    ("decel", 8, 10), ("decel, clutch disengaged", 3, 0), ("idle", 21, 0),
+    ("accel", 5, 15), ("gear change", 2, 15), ("accel", 9, 35), ("gear change", 2, 35),
+    ("accel", 8, 50), ("steady", 12, 50), ("decel", 8, 35), ("steady", 13, 35),
+    ("gear change", 2, 35), ("decel", 7, 10), ("decel, clutch disengaged", 3, 0),
+    ("idle", 7, 0),
+]
+# Annex 4a, Table 2: extra-urban cycle (EUDC), 400 s.
+_EUDC = [
+    ("idle", 20, 0), ("accel", 5, 15), ("gear change", 2, 15), ("accel", 9, 35),
+    ("gear change", 2, 35), ("accel", 8, 50), ("gear change", 2, 50), ("accel", 13, 70),
+    ("steady", 50, 70), ("decel", 8, 50), ("steady", 69, 50), ("accel", 13, 70),
+    ("steady", 50, 70), ("accel", 35, 100), ("steady", 30, 100), ("accel", 20, 120),
+    ("steady", 10, 120), ("decel", 16, 80), ("decel", 8, 50),
+    ("decel, clutch disengaged", 10, 0), ("idle", 20, 0),
+]
+
+BUNDLED = ("nedc", "wltc3b", "udds")
+
+
+@dataclass(frozen=True)
+class Cycle:
+    name: str
+    dt_s: float
+    speed_mps: np.ndarray  # samples 0, dt, 2dt, ...
+    grade: np.ndarray  # per step (len(speed) - 1), rise over run
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.speed_mps) - 1
+
+    @property
+    def duration_s(self) -> float:
+        return self.num_steps * self.dt_s
+
+    @property
+    def distance_km(self) -> float:
+        v = self.speed_mps
+        return float(np.sum(0.5 * (v[1:] + v[:-1])) * self.dt_s / 1000.0)
+
+    @property
+    def accel_mps2(self) -> np.ndarray:
+        return np.diff(self.speed_mps) / self.dt_s
+
+    @property
+    def step_speed_mps(self) -> np.ndarray:
+        return self.speed_mps[:-1]
+
+
+def _from_table(table: list[tuple[str, int, float]]) -> np.ndarray:
+    v = [0.0]
+    for _, dur, end in table:
+        start = v[-1]
+        v.extend(start + (end * KMH - start) * (i + 1) / dur for i in range(dur))
+    return np.array(v)
+
+
+def nedc_trace() -> np.ndarray:
+    """1 Hz NEDC speed in m/s, 1181 samples (0..1180 s)."""
+    ece = _from_table(_ECE15)
+    eudc = _from_table(_EUDC)
+    return np.concatenate([ece] + [ece[1:]] * 3 + [eudc[1:]])
+
+
+def resample(time_s: np.ndarray, values: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation onto 0, dt, 2dt, ... up to the last sample (t starts at 0)."""
+    t0 = time_s[0]
+    n = int(math.floor((time_s[-1] - t0) / dt + 1e-9))
+    grid = t0 + dt * np.arange(n + 1)
+    return grid, np.interp(grid, time_s, values)
+
+
+def parse_cycle_csv(path: Path, dt: float, name: str | None = None) -> Cycle:
+    """User cycle: header with time_s and speed_mps or speed_kmh, optional grade."""
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise EcogearError(f"{path}: cycle file not found") from None
+    except (IsADirectoryError, UnicodeDecodeError) as e:
+        raise EcogearError(f"{path}: cannot read cycle: {e}") from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or not any(c.strip() for c in rows[0]):
+        raise EcogearError(f"{path}: line 1: empty file, expected a header")
+    header = [h.strip() for h in rows[0]]
+    col = {h: i for i, h in enumerate(header)}
+    speed_col = "speed_mps" if "speed_mps" in col else "speed_kmh" if "speed_kmh" in col else None
+    if "time_s" not in col or speed_col is None:
+        raise EcogearError(
+            f"{path}: line 1: header needs time_s and speed_mps or speed_kmh, "
+            f"got {','.join(header)}"
+        )
+    scale = 1.0 if speed_col == "speed_mps" else KMH
+    t, v, g = [], [], []
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise EcogearError(f"{path}: line {lineno}: {len(row)} fields, header has {len(header)}")
+        try:
+            ti = float(row[col["time_s"]])
+            vi = float(row[col[speed_col]]) * scale
+            gi = float(row[col["grade"]]) if "grade" in col else 0.0
+        except ValueError:
+            raise EcogearError(f"{path}: line {lineno}: expected numbers, got {row}") from None
+        if not (math.isfinite(ti) and math.isfinite(vi) and math.isfinite(gi)):
+            raise EcogearError(f"{path}: line {lineno}: non-finite value (NaN or Inf)")
+        if vi < 0:
+            raise EcogearError(f"{path}: line {lineno}: negative speed {row[col[speed_col]]}")
+        if abs(gi) > 0.5:
+            raise EcogearError(f"{path}: line {lineno}: grade {gi} beyond +-0.5 (rise over run)")
+        if t and ti <= t[-1]:
+            raise EcogearError(f"{path}: line {lineno}: time {ti} does not increase")
+        t.append(ti)
+        v.append(vi)
+        g.append(gi)
+    if len(t) < 2:
+        raise EcogearError(f"{path}: need at least two data rows, got {len(t)}")
+    ta = np.array(t)
+    _, speed = resample(ta, np.array(v), dt)
+    _, grade = resample(ta, np.array(g), dt)
+    if len(speed) < 2:
+        raise EcogearError(f"{path}: shorter than one step of {dt} s")
+    accel = np.diff(speed) / dt
+    worst = int(np.argmax(np.abs(accel)))
+    if abs(accel[worst]) > 10.0:
+        raise EcogearError(
+            f"{path}: acceleration {accel[worst]:.1f} m/s^2 at t={ta[0] + worst * dt:g} s "
+            "is beyond +-10 m/s^2"
+        )
+    step_grade = 0.5 * (grade[1:] + grade[:-1])
+    return Cycle(name or path.stem, dt, speed, step_grade)
+
+
+def load_cycle(spec: str, dt: float = 1.0) -> Cycle:
+    """A bundled cycle by name, or a CSV path."""
+    if spec == "nedc":
+        t = np.arange(len(nedc_trace()), dtype=float)
+        _, v = resample(t, nedc_trace(), dt)
+        return Cycle("nedc", dt, v, np.zeros(len(v) - 1))
+    if spec in BUNDLED:
+        ref = resources.files("ecogear") / "data" / "cycles" / f"{spec}.csv"
+        with resources.as_file(ref) as p:
+            return parse_cycle_csv(Path(p), dt, name=spec)
+    path = Path(spec)
+    if path.suffix.lower() != ".csv" and not path.exists():
+        raise EcogearError(
+            f"--cycle: {spec!r} is neither a bundled cycle ({', '.join(BUNDLED)}) nor a CSV file"
+        )
+    return parse_cycle_csv(path, dt)

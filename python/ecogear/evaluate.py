@@ -1,0 +1,81 @@
+"""`ecogear-eval`: every controller over every cycle in the same simulator."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from .config import Config
+from .controllers import Context, build_controller, full_cycle_optimum
+from .cycles import load_cycle
+from .problem import CycleProblem, costs_from
+from .report import plot_cycle
+from .sim import SimResult, simulate
+from .vehicle import Vehicle
+
+
+def _bar(desc: str, total: int):
+    bar = tqdm(total=total, desc=desc, leave=False, dynamic_ncols=True, mininterval=0.5)
+
+    def tick(n: int) -> None:
+        bar.update(n)
+        if bar.n >= total:
+            bar.close()
+
+    return tick
+
+
+def evaluate(
+    cfg: Config,
+    cycles: Sequence[str],
+    controllers: Sequence[str],
+    model_dir: str | None = None,
+    c_lib: str | None = None,
+    plot_dir: Path | None = None,
+    show_progress: bool = True,
+) -> dict[str, Any]:
+    vehicle = Vehicle(cfg)
+    costs = costs_from(cfg)
+    n = cfg.problem.horizon
+    dt = cfg.problem.dt_s
+    problems = [CycleProblem(load_cycle(c, dt), vehicle, n) for c in cycles]
+    ctx = Context(
+        cfg, vehicle, costs,
+        training_problems=lambda: [CycleProblem(load_cycle(c, dt), vehicle, n)
+                                   for c in cfg.training.cycles],
+        model_dir=model_dir, c_lib=c_lib, progress=_bar if show_progress else None,
+    )
+    built = [build_controller(name, ctx) for name in controllers]
+    out: dict[str, Any] = {"cycles": {}}
+    for problem in problems:
+        runs: list[SimResult] = []
+        for ctrl in built:
+            tick = (_bar(f"{problem.cycle.name}/{ctrl.name}", problem.num_steps)
+                    if show_progress else None)
+            runs.append(simulate(problem, ctrl, costs, progress=tick))
+        out["cycles"][problem.cycle.name] = cycle_entry(problem, runs, costs)
+        if plot_dir is not None:
+            plot_cycle(plot_dir, problem, runs, vehicle)
+    if ctx.tuned_rule is not None:
+        out["rule_tuned_params"] = vars(ctx.tuned_rule)
+    return out
+
+
+def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs) -> dict[str, Any]:
+    entry: dict[str, Any] = {
+        "duration_s": problem.cycle.duration_s,
+        "distance_km": problem.cycle.distance_km,
+        "full_cycle_optimum_kwh": full_cycle_optimum(problem, costs) / 3.6e6,
+        "controllers": {r.controller: r.summary() for r in runs},
+    }
+    by = {r.controller: r for r in runs}
+    if "dp" in by:
+        for r in runs:
+            if r.controller != "dp":
+                entry["controllers"][r.controller]["differs_from_dp"] = float(
+                    np.mean(r.gears != by["dp"].gears))
+    return entry

@@ -1,0 +1,133 @@
+"""Tables (text and Markdown) and plots of closed-loop evaluations."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .atomic import atomic_path
+from .problem import CycleProblem
+from .sim import SimResult
+from .vehicle import Vehicle
+
+# arXiv 2402.18076, Table 2 (NEDC).
+PAPER_NEDC = {
+    "rule": {"energy_kwh": 1.2470},
+    "bonmin": {"energy_kwh": 1.1651, "solve_ms": {"mean": 229.0, "max": 2315.0}},
+    "nn": {"energy_kwh": 1.1720, "solve_ms": {"mean": 0.045, "max": 0.053}},
+}
+
+
+def cycle_rows(cycle: dict[str, Any]) -> list[list[str]]:
+    ctrls = cycle["controllers"]
+    rule = ctrls.get("rule", {}).get("energy_kwh")
+    dp = ctrls.get("dp", {}).get("objective_kwh")
+    rows = []
+    for name, r in ctrls.items():
+        saving = f"{100 * (rule - r['energy_kwh']) / rule:+.2f}" if rule else "-"
+        vs_dp = f"{100 * (r['objective_kwh'] - dp) / dp:+.3f}" if dp else "-"
+        rows.append([
+            name, f"{r['energy_kwh']:.4f}", f"{r['objective_kwh']:.4f}", vs_dp, saving,
+            str(r["shifts"]), str(r["infeasible_steps"]),
+            f"{r['solve_ms']['mean']:.3f}", f"{r['solve_ms']['max']:.3f}",
+        ])
+    rows.append(["full-cycle optimum", "-", f"{cycle['full_cycle_optimum_kwh']:.4f}",
+                 f"{100 * (cycle['full_cycle_optimum_kwh'] - dp) / dp:+.3f}" if dp else "-",
+                 "-", "-", "-", "-", "-"])
+    return rows
+
+
+HEADER = ["method", "energy kWh", "objective kWh", "vs dp %", "saving vs rule %", "shifts",
+          "infeasible", "solve mean ms", "solve worst ms"]
+
+
+def format_text(results: dict[str, Any]) -> str:
+    out = []
+    for name, cyc in results["cycles"].items():
+        out.append(f"{name}: {cyc['duration_s']:.0f} s, {cyc['distance_km']:.2f} km")
+        rows = [HEADER] + cycle_rows(cyc)
+        widths = [max(len(r[i]) for r in rows) for i in range(len(HEADER))]
+        for r in rows:
+            out.append("  ".join(c.rjust(w) if i else c.ljust(w)
+                                 for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+        if name == "nedc":
+            out.append("  paper (NEDC, Table 2): rule 1.2470 kWh; Bonmin 1.1651 kWh, 229 ms mean, "
+                       "2315 ms worst [desktop CPU]; NN 1.1720 kWh, 0.045/0.053 ms [dSPACE]")
+        out.append("")
+    return "\n".join(out)
+
+
+def format_markdown(results: dict[str, Any]) -> str:
+    out = []
+    for name, cyc in results["cycles"].items():
+        out.append(f"**{name}** ({cyc['duration_s']:.0f} s, {cyc['distance_km']:.2f} km)\n")
+        out.append("| " + " | ".join(HEADER) + " |")
+        out.append("|" + "---|" * len(HEADER))
+        for r in cycle_rows(cyc):
+            out.append("| " + " | ".join(r) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+
+
+def plot_cycle(
+    out_dir: Path, problem: CycleProblem, runs: list[SimResult], vehicle: Vehicle
+) -> list[Path]:
+    """Speed and gear over time per controller (paper Fig. 3) and motor operating points over
+    the efficiency map (Fig. 4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    name = problem.cycle.name
+    t = np.arange(problem.num_steps) * problem.cycle.dt_s
+    fig, axes = plt.subplots(len(runs) + 1, 1, figsize=(11, 1.6 * (len(runs) + 1) + 1),
+                             sharex=True)
+    axes[0].plot(t, problem.cycle.step_speed_mps * 3.6, color="k", lw=1)
+    axes[0].set_ylabel("speed km/h")
+    axes[0].set_title(f"{name}: speed and gear per controller")
+    for ax, r in zip(axes[1:], runs, strict=True):
+        ax.step(t, r.gears + 1, where="post", lw=1)
+        ax.set_ylabel(r.controller, rotation=0, ha="right", va="center")
+        ax.set_yticks(range(1, vehicle.num_gears + 1))
+    axes[-1].set_xlabel("time s")
+    fig.tight_layout()
+    paths = [out_dir / f"{name}_gears.png"]
+    _save(fig, paths[0])
+    plt.close(fig)
+
+    motor = vehicle.motor
+    w = np.linspace(1.0, motor.max_speed, 200)
+    tq = np.linspace(-motor.peak_torque, motor.peak_torque, 200)
+    W, T = np.meshgrid(w, tq)
+    P = motor.power(T, W)
+    mech = T * W
+    eff = np.where(mech >= 0, mech / np.maximum(P, 1e-9), P / np.minimum(mech, -1e-9))
+    eff = np.where(np.abs(T) <= motor.max_torque(W), np.clip(eff, 0, 1), np.nan)
+    fig, ax = plt.subplots(figsize=(9, 6))
+    cs = ax.contourf(W * 30 / np.pi, T, eff, levels=[0.5, 0.7, 0.8, 0.85, 0.88, 0.9, 0.92,
+                                                     0.94, 0.95, 0.96, 0.97, 1.0], cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="efficiency (fitted polynomial)")
+    ax.plot(w * 30 / np.pi, motor.max_torque(w), "k", lw=1)
+    ax.plot(w * 30 / np.pi, -motor.max_torque(w), "k", lw=1)
+    idx = np.arange(problem.num_steps)
+    for r, marker in zip(runs, "o^sxd+v*", strict=False):
+        ax.scatter(problem.table.speed_rad_s[idx, r.gears] * 30 / np.pi,
+                   problem.table.torque_nm[idx, r.gears], s=8, marker=marker,
+                   label=r.controller, alpha=0.6)
+    ax.set_xlabel("motor speed rpm")
+    ax.set_ylabel("motor torque N*m")
+    ax.set_title(f"{name}: motor operating points")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    paths.append(out_dir / f"{name}_operating_points.png")
+    _save(fig, paths[1])
+    plt.close(fig)
+    return paths
