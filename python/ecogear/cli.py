@@ -96,15 +96,23 @@ def demo_main(argv: Sequence[str] | None = None) -> int:
     """The main job: everything that exists, end to end on the default configuration."""
     p = _parser("ecogear-demo", "Run the whole pipeline and write a report.")
     p.add_argument("--out", metavar="DIR", default="results", help="output folder")
+    p.add_argument("--readme", metavar="PATH",
+                   help="splice the results table into this README between its markers")
     args = p.parse_args(argv)
 
     def body() -> int:
+        from .report import splice_readme
+
         out = Path(args.out)
         base = ["--preset", args.preset] + (["--config", args.config] if args.config else [])
         rc = eval_main(base + ["--cycle", "nedc", "--cycle", "wltc3b", "--cycle", "udds",
                                "--json", str(out / "eval.json"),
                                "--markdown", str(out / "eval.md"),
                                "--plot", str(out / "plots")])
-        return rc
+        if rc:
+            return rc
+        if args.readme:
+            splice_readme(Path(args.readme), (out / "eval.md").read_text(encoding="utf-8"))
+        return 0
 
     return _run("ecogear-demo", body)

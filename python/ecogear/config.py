@@ -178,14 +178,16 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
 
 
 def _check_range(value: Any, check: str | None, where: str) -> None:
-    values = value if isinstance(value, tuple) else (value,)
-    for v in values:
-        if check == "positive" and not v > 0:
-            raise EcogearError(f"{where}: must be > 0, got {v!r}")
-        if check == "nonnegative" and not v >= 0:
-            raise EcogearError(f"{where}: must be >= 0, got {v!r}")
-        if check == "unit" and not 0 < v <= 1:
-            raise EcogearError(f"{where}: must be in (0, 1], got {v!r}")
+    if isinstance(value, tuple):
+        for i, v in enumerate(value):
+            _check_range(v, check, f"{where}[{i}]")
+        return
+    if check == "positive" and not value > 0:
+        raise EcogearError(f"{where}: must be > 0, got {value!r}")
+    if check == "nonnegative" and not value >= 0:
+        raise EcogearError(f"{where}: must be >= 0, got {value!r}")
+    if check == "unit" and not 0 < value <= 1:
+        raise EcogearError(f"{where}: must be in (0, 1], got {value!r}")
 
 
 def _build_section(cls: type, raw: dict[str, Any], src: str, name: str, base: Any) -> Any:

@@ -120,7 +120,9 @@ def parse_cycle_csv(path: Path, dt: float, name: str | None = None) -> Cycle:
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(header):
-            raise EcogearError(f"{path}: line {lineno}: {len(row)} fields, header has {len(header)}")
+            raise EcogearError(
+                f"{path}: line {lineno}: {len(row)} fields, header has {len(header)}"
+            )
         try:
             ti = float(row[col["time_s"]])
             vi = float(row[col[speed_col]]) * scale

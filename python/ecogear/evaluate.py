@@ -19,7 +19,8 @@ from .vehicle import Vehicle
 
 
 def _bar(desc: str, total: int):
-    bar = tqdm(total=total, desc=desc, leave=False, dynamic_ncols=True, mininterval=0.5)
+    bar = tqdm(total=total, desc=desc, leave=False, dynamic_ncols=True, mininterval=0.5,
+               disable=None)  # None: only on a terminal
 
     def tick(n: int) -> None:
         bar.update(n)

@@ -71,6 +71,23 @@ def format_markdown(results: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def splice_readme(readme: Path, table_md: str) -> None:
+    """Replaces the text between the results markers with a freshly generated table."""
+    from .errors import EcogearError
+
+    text = readme.read_text(encoding="utf-8")
+    if BEGIN not in text or END not in text:
+        raise EcogearError(f"{readme}: no {BEGIN} ... {END} markers")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    from .atomic import write_text
+
+    write_text(readme, f"{head}{BEGIN}\n{table_md.strip()}\n{END}{tail}")
+
+
 def _save(fig, path: Path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Installs everything ecogear needs on a fresh Debian 12 machine (run as root). Idempotent.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+apt_pkgs=(cmake gcc g++ gcc-arm-linux-gnueabihf libc6-dev-armhf-cross binutils-arm-linux-gnueabihf
+          qemu-user cppcheck clang valgrind)
+missing=()
+for p in "${apt_pkgs[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+if [ ${#missing[@]} -gt 0 ]; then
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq "${missing[@]}" >/dev/null
+fi
+
+PY=${PYTHON:-python3}
+# torch first, pinned: this spec takes the local CPU build; anything else may pull CUDA.
+"$PY" -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '2.13.0')" 2>/dev/null \
+  || "$PY" -m pip install -q torch==2.13.0
+"$PY" -m pip install -q -e ".[test]"

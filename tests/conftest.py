@@ -1,0 +1,41 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ecogear.config import load_config
+from ecogear.cycles import load_cycle
+from ecogear.problem import CycleProblem, costs_from
+from ecogear.vehicle import Vehicle
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def cfg():
+    return load_config()
+
+
+@pytest.fixture(scope="session")
+def vehicle(cfg):
+    return Vehicle(cfg)
+
+
+@pytest.fixture(scope="session")
+def costs(cfg):
+    return costs_from(cfg)
+
+
+@pytest.fixture(scope="session")
+def nedc_problem(cfg, vehicle):
+    return CycleProblem(load_cycle("nedc"), vehicle, cfg.problem.horizon)
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Runs a console script the way a user does (python -m keeps it on this interpreter)."""
+    prog, *rest = args
+    code = f"import sys; from ecogear.cli import {prog.replace('ecogear-', '')}_main as m; " \
+           "sys.exit(m(sys.argv[1:]))"
+    return subprocess.run([sys.executable, "-c", code, *rest], capture_output=True, text=True,
+                          cwd=cwd, timeout=1800)

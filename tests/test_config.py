@@ -1,0 +1,72 @@
+import pytest
+
+from ecogear.config import load_config
+from ecogear.errors import EcogearError
+
+from .conftest import run_cli
+
+
+def test_defaults_match_paper_table1():
+    cfg = load_config()
+    v = cfg.vehicle
+    assert (v.mass_kg, v.rolling_resistance, v.transmission_efficiency) == (1533.0, 0.01, 0.96)
+    assert v.gear_ratios == (3.4, 1.5)
+    assert (v.final_drive, v.aero_coeff_kg_per_m) == (3.94, 0.45864)
+    assert (cfg.problem.horizon, cfg.problem.dt_s) == (8, 1.0)
+    assert cfg.training.softargmax_k == 10.0 and cfg.training.hidden == (64, 64)
+
+
+def test_paper_preset_switches_off_extensions():
+    cfg = load_config(preset="paper")
+    assert cfg.problem.shift_cost_j == 0.0 and cfg.problem.min_dwell_s == 0.0
+    assert cfg.training.cycles == ("nedc",)
+    assert load_config().problem.shift_cost_j > 0
+
+
+def test_file_overrides_preset(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[vehicle]\ngear_ratios = [3.0, 2.0, 1.2]\nmass_kg = 1800\n")
+    cfg = load_config(f, "paper")
+    assert cfg.vehicle.gear_ratios == (3.0, 2.0, 1.2)
+    assert cfg.vehicle.mass_kg == 1800.0 and isinstance(cfg.vehicle.mass_kg, float)
+    assert cfg.problem.shift_cost_j == 0.0  # from the preset
+    assert cfg.digest() != load_config(preset="paper").digest()
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        ("[vehicle]\nmas_kg = 1\n", "c.toml: vehicle.mas_kg: unknown key"),
+        ("[vehical]\n", "c.toml: unknown section [vehical]"),
+        ("[vehicle]\nmass_kg = 'heavy'\n", "c.toml: vehicle.mass_kg: expected a number"),
+        ("[vehicle]\nmass_kg = -5\n", "c.toml: vehicle.mass_kg: must be > 0"),
+        ("[vehicle]\ngear_ratios = [3.4, 0]\n", "c.toml: vehicle.gear_ratios[1]: must be > 0"),
+        ("[vehicle]\ngear_ratios = [1.5, 3.4]\n", "vehicle.gear_ratios: must be in descending"),
+        ("[vehicle]\ngear_ratios = []\n", "vehicle.gear_ratios: expected a non-empty list"),
+        ("[vehicle]\ntransmission_efficiency = 1.2\n", "must be in (0, 1]"),
+        ("[problem]\nhorizon = 8.5\n", "c.toml: problem.horizon: expected a integer"),
+        ("[training]\nuse_grade = 1\n", "c.toml: training.use_grade: expected a boolean"),
+        ("[codegen]\nprefix = 'my-ctrl'\n", "codegen.prefix: not a C identifier"),
+        ("[vehicle\n", "c.toml: invalid TOML"),
+        ("vehicle = 3\n", "c.toml: [vehicle] must be a table"),
+    ],
+)
+def test_bad_config_names_the_field(tmp_path, body, message):
+    f = tmp_path / "c.toml"
+    f.write_text(body)
+    with pytest.raises(EcogearError, match=None) as e:
+        load_config(f)
+    assert message in str(e.value)
+
+
+def test_cli_reports_one_line(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[motor]\npeak_power_w = 0\n")
+    r = run_cli("ecogear-eval", "--config", str(f), "--no-progress")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        f"ecogear-eval: error: {f}: motor.peak_power_w: must be > 0, got 0.0"
+    ]
+    r = run_cli("ecogear-eval", "--config", str(tmp_path / "missing.toml"))
+    assert r.returncode == 2 and "missing.toml: config file not found" in r.stderr
+    assert "Traceback" not in r.stderr

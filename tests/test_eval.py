@@ -1,0 +1,50 @@
+import json
+
+from .conftest import run_cli
+
+
+def test_eval_nedc_end_to_end(tmp_path):
+    out = tmp_path / "res.json"
+    plots = tmp_path / "plots"
+    r = run_cli("ecogear-eval", "--cycle", "nedc", "--json", str(out), "--plot", str(plots),
+                "--markdown", str(tmp_path / "t.md"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    nedc = res["cycles"]["nedc"]
+    assert nedc["duration_s"] == 1180
+    assert abs(nedc["distance_km"] - 11.01) < 0.03
+    ctrls = nedc["controllers"]
+    assert set(ctrls) == {"dp", "bonmin", "rule", "rule-tuned"}
+    for c in ctrls.values():
+        assert set(c) >= {"energy_kwh", "objective_kwh", "shifts", "infeasible_steps",
+                          "solve_ms"}
+        assert set(c["solve_ms"]) == {"mean", "p50", "max"}
+        assert c["disallowed_steps"] == 0
+        # no controller beats the full-cycle optimum
+        assert c["objective_kwh"] >= nedc["full_cycle_optimum_kwh"] - 1e-9
+    assert abs(ctrls["bonmin"]["objective_kwh"] - ctrls["dp"]["objective_kwh"]) < 1e-6
+    assert ctrls["dp"]["objective_kwh"] <= ctrls["rule"]["objective_kwh"]
+    for c in ctrls.values():
+        shift_j = c["objective_kwh"] - c["energy_kwh"]
+        assert abs(shift_j * 3.6e6 - 1500.0 * c["shifts"]) < 1e-3
+    assert "nedc" in r.stdout and "full-cycle optimum" in r.stdout
+    assert {p.name for p in plots.iterdir()} == {"nedc_gears.png", "nedc_operating_points.png"}
+    for p in plots.iterdir():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_eval_bad_cycle_is_one_line(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time_s,speed_mps\n0,0\n1,-1\n")
+    r = run_cli("ecogear-eval", "--cycle", str(bad), "--controller", "rule",
+                "--json", str(tmp_path / "o.json"))
+    assert r.returncode == 2
+    assert r.stderr.strip() == f"ecogear-eval: error: {bad}: line 3: negative speed -1"
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_eval_plot_dir_is_a_file(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = run_cli("ecogear-eval", "--controller", "rule", "--plot", str(f))
+    assert r.returncode == 2 and "exists and is not a folder" in r.stderr
