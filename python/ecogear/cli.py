@@ -81,7 +81,38 @@ def _not_yet(prog: str) -> int:
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:
-    return _not_yet("ecogear-train")
+    p = _parser("ecogear-train", "Train the soft-argmax NN optimiser on the MIMPC cost.")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="artifact folder: model.pt, model.onnx, manifest.json")
+    p.add_argument("--epochs", type=int, help="override training.epochs")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        import dataclasses
+
+        from .nn.artifacts import save_artifacts
+        from .nn.train import train
+
+        cfg = _config(args)
+        if args.epochs is not None:
+            if args.epochs <= 0:
+                raise EcogearError(f"--epochs: must be > 0, got {args.epochs}")
+            cfg = dataclasses.replace(
+                cfg, training=dataclasses.replace(cfg.training, epochs=args.epochs))
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise EcogearError(f"--out: {out} exists and is not a folder")
+        result = train(cfg, show_progress=not args.no_progress)
+        manifest = save_artifacts(out, result.net, cfg, result.metrics)
+        m = result.metrics
+        print(f"trained {m['epochs']} epochs on {m['windows']} windows in {m['seconds']:.1f} s; "
+              f"closed-loop gap to dp on {m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
+        print(f"wrote {out}/model.pt, model.onnx, manifest.json "
+              f"(weights {manifest['weights_sha256'][:12]})")
+        return 0
+
+    return _run("ecogear-train", body)
 
 
 def codegen_main(argv: Sequence[str] | None = None) -> int:

@@ -100,7 +100,7 @@ class TrainingConfig:
     softargmax_k: float = _pos(default=10.0)
     epochs: int = _pos(default=300)
     learning_rate: float = _pos(default=1e-3)
-    batch_size: int = _pos(default=256)
+    batch_size: int = _pos(default=1024)
     seed: int = 0
     w_cost: float = _pos(default=1.0)
     w_binary: float = _nonneg(default=0.05)

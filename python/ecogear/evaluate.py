@@ -74,9 +74,13 @@ def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs) -> dict
         "controllers": {r.controller: r.summary() for r in runs},
     }
     by = {r.controller: r for r in runs}
-    if "dp" in by:
-        for r in runs:
-            if r.controller != "dp":
-                entry["controllers"][r.controller]["differs_from_dp"] = float(
-                    np.mean(r.gears != by["dp"].gears))
+    for r in runs:
+        e = entry["controllers"][r.controller]
+        if "dp" in by and r.controller != "dp":
+            e["gap_to_dp_pct"] = 100 * (r.objective_j - by["dp"].objective_j) / by["dp"].objective_j
+            e["differs_from_dp"] = float(np.mean(r.gears != by["dp"].gears))
+        for base in ("rule", "rule-tuned"):
+            if base in by and r.controller != base:
+                e[f"saving_vs_{base.replace('-', '_')}_pct"] = (
+                    100 * (by[base].energy_j - r.energy_j) / by[base].energy_j)
     return entry

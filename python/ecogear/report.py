@@ -23,24 +23,29 @@ PAPER_NEDC = {
 def cycle_rows(cycle: dict[str, Any]) -> list[list[str]]:
     ctrls = cycle["controllers"]
     rule = ctrls.get("rule", {}).get("energy_kwh")
+    tuned = ctrls.get("rule-tuned", {}).get("energy_kwh")
     dp = ctrls.get("dp", {}).get("objective_kwh")
     rows = []
     for name, r in ctrls.items():
         saving = f"{100 * (rule - r['energy_kwh']) / rule:+.2f}" if rule else "-"
+        saving_t = f"{100 * (tuned - r['energy_kwh']) / tuned:+.2f}" if tuned else "-"
         vs_dp = f"{100 * (r['objective_kwh'] - dp) / dp:+.3f}" if dp else "-"
+        differs = f"{100 * r['differs_from_dp']:.1f}" if "differs_from_dp" in r else "-"
         rows.append([
-            name, f"{r['energy_kwh']:.4f}", f"{r['objective_kwh']:.4f}", vs_dp, saving,
+            name, f"{r['energy_kwh']:.4f}", f"{r['objective_kwh']:.4f}", vs_dp, saving, saving_t,
+            differs,
             str(r["shifts"]), str(r["infeasible_steps"]),
             f"{r['solve_ms']['mean']:.3f}", f"{r['solve_ms']['max']:.3f}",
         ])
     rows.append(["full-cycle optimum", "-", f"{cycle['full_cycle_optimum_kwh']:.4f}",
                  f"{100 * (cycle['full_cycle_optimum_kwh'] - dp) / dp:+.3f}" if dp else "-",
-                 "-", "-", "-", "-", "-"])
+                 "-", "-", "-", "-", "-", "-", "-"])
     return rows
 
 
-HEADER = ["method", "energy kWh", "objective kWh", "vs dp %", "saving vs rule %", "shifts",
-          "infeasible", "solve mean ms", "solve worst ms"]
+HEADER = ["method", "energy kWh", "objective kWh", "vs dp %", "saving vs rule %",
+          "saving vs rule-tuned %", "steps != dp %", "shifts", "infeasible", "solve mean ms",
+          "solve worst ms"]
 
 
 def format_text(results: dict[str, Any]) -> str:

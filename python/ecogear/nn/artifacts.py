@@ -1,0 +1,107 @@
+"""The artifact folder of a trained model: model.pt (state dict + spec + config),
+model.onnx, manifest.json. Every file is written atomically and the manifest, written last,
+holds the SHA-256 of the others, so a folder from an interrupted run is never accepted."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import onnx
+import torch
+
+from .. import __version__
+from ..atomic import atomic_path, write_json
+from ..config import Config
+from ..errors import EcogearError
+from .export import OPSET, folded_layers, to_onnx, weights_digest
+from .model import GearNet, NetSpec
+
+MANIFEST_FORMAT = 1
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]) -> dict:
+    if out.exists() and not out.is_dir():
+        raise EcogearError(f"--out: {out} exists and is not a folder")
+    buf = io.BytesIO()
+    torch.save({"state_dict": net.state_dict(), "spec": dataclasses.asdict(net.spec),
+                "config": cfg.to_dict()}, buf)
+    with atomic_path(out / "model.pt") as tmp:
+        tmp.write_bytes(buf.getvalue())
+    model = to_onnx(net)
+    with atomic_path(out / "model.onnx") as tmp:
+        tmp.write_bytes(model.SerializeToString())
+    spec = net.spec
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "ecogear_version": __version__,
+        "config": cfg.to_dict(),
+        "config_sha256": cfg.digest(),
+        "weights_sha256": weights_digest(folded_layers(net), spec.softargmax_k),
+        "files": {name: _sha256(out / name) for name in ("model.pt", "model.onnx")},
+        "onnx_opset": OPSET,
+        "network": dataclasses.asdict(spec),
+        "input": {"name": "x", "dtype": "float32", "size": spec.num_inputs,
+                  "layout": spec.input_layout()},
+        "outputs": [
+            {"name": "logits", "shape": [spec.horizon, spec.num_gears],
+             "meaning": "z per horizon step and gear"},
+            {"name": "b", "shape": [spec.horizon, spec.num_gears],
+             "meaning": "softmax(K z): relaxed binary controls"},
+        ],
+        "training": metrics,
+    }
+    write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+def read_manifest(model_dir: str | Path) -> dict:
+    d = Path(model_dir)
+    path = d / "manifest.json"
+    if not d.is_dir():
+        raise EcogearError(f"{d}: model folder not found")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise EcogearError(f"{path}: missing (incomplete or interrupted training?)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise EcogearError(f"{path}: not valid JSON: {e}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+        raise EcogearError(f"{path}: format: expected {MANIFEST_FORMAT}")
+    for name, digest in manifest.get("files", {}).items():
+        f = d / name
+        if not f.is_file():
+            raise EcogearError(f"{f}: missing (listed in manifest.json)")
+        if _sha256(f) != digest:
+            raise EcogearError(f"{f}: SHA-256 does not match manifest.json (files.{name})")
+    return manifest
+
+
+def load_model(model_dir: str | Path) -> tuple[GearNet, dict]:
+    manifest = read_manifest(model_dir)
+    path = Path(model_dir) / "model.pt"
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    spec = blob["spec"]
+    spec["hidden"] = tuple(spec["hidden"])
+    net = GearNet(NetSpec(**spec))
+    net.load_state_dict(blob["state_dict"])
+    return net.eval(), manifest
+
+
+def load_onnx(model_dir: str | Path) -> tuple[onnx.ModelProto, dict]:
+    manifest = read_manifest(model_dir)
+    path = Path(model_dir) / "model.onnx"
+    try:
+        model = onnx.load(str(path))
+        onnx.checker.check_model(model)
+    except Exception as e:  # onnx raises several types for a damaged file
+        raise EcogearError(f"{path}: not a valid ONNX model: {str(e).splitlines()[0]}") from None
+    return model, manifest

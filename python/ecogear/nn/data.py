@@ -1,0 +1,80 @@
+"""Training windows: sliding windows over the training cycles, each with every current gear,
+plus augmentation (speed-scaled copies and synthetic accelerate/cruise/brake traces)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from ..cycles import KMH, Cycle, load_cycle
+from ..problem import CycleProblem
+from ..vehicle import Vehicle
+
+
+@dataclass(frozen=True)
+class WindowSet:
+    speed: np.ndarray  # (W, N)
+    accel: np.ndarray
+    grade: np.ndarray
+    energy: np.ndarray  # (W, N, G) J
+    allowed: np.ndarray  # (W, N, G)
+    gear: np.ndarray  # (W,) current gear
+
+    def __len__(self) -> int:
+        return len(self.gear)
+
+
+def problem_windows(problem: CycleProblem, num_gears: int) -> WindowSet:
+    """Every window of a cycle, once per current gear."""
+    n, steps = problem.horizon, problem.num_steps
+
+    def win(a: np.ndarray) -> np.ndarray:
+        return sliding_window_view(a, n, axis=0)[:steps]
+
+    t = problem.table
+    speed, accel, grade = win(problem.speed), win(problem.accel), win(problem.grade)
+    energy = np.moveaxis(win(t.energy_j), -1, 1)
+    allowed = np.moveaxis(win(t.allowed), -1, 1)
+    reps = [np.repeat(a, num_gears, axis=0) for a in (speed, accel, grade, energy, allowed)]
+    gear = np.tile(np.arange(num_gears), steps)
+    return WindowSet(*reps, gear)
+
+
+def concat(sets: Sequence[WindowSet]) -> WindowSet:
+    return WindowSet(*(np.concatenate([getattr(s, f) for s in sets])
+                       for f in ("speed", "accel", "grade", "energy", "allowed", "gear")))
+
+
+def synthetic_cycle(rng: np.random.Generator, duration_s: int, dt: float,
+                    with_grade: bool) -> Cycle:
+    """Random accelerate / cruise / brake / stop segments within +-3 m/s^2 and 140 km/h."""
+    v = [0.0]
+    while len(v) * dt < duration_s:
+        target = 0.0 if rng.random() < 0.15 else rng.uniform(5, 140) * KMH
+        rate = rng.uniform(0.2, 3.0) if target > v[-1] else rng.uniform(0.3, 3.0)
+        while abs(v[-1] - target) > 1e-9:
+            step = np.clip(target - v[-1], -rate * dt, rate * dt)
+            v.append(v[-1] + step)
+        v.extend([target] * int(rng.integers(1, 30)))
+    speed = np.maximum(np.array(v), 0.0)
+    grade = (np.repeat(rng.uniform(-0.06, 0.06, len(speed) // 60 + 1), 60)[: len(speed) - 1]
+             if with_grade else np.zeros(len(speed) - 1))
+    return Cycle("synthetic", dt, speed, grade)
+
+
+def training_windows(vehicle: Vehicle, cycles: Sequence[str], horizon: int, dt: float,
+                     augment: bool, use_grade: bool, seed: int) -> WindowSet:
+    rng = np.random.default_rng(seed)
+    base = [load_cycle(c, dt) for c in cycles]
+    all_cycles = list(base)
+    if augment:
+        for c in base:
+            for s in (0.85, 1.15):
+                all_cycles.append(Cycle(f"{c.name}x{s}", dt, c.speed_mps * s, c.grade))
+        total = int(sum(c.duration_s for c in base))
+        all_cycles.append(synthetic_cycle(rng, total, dt, use_grade))
+    g = vehicle.num_gears
+    return concat([problem_windows(CycleProblem(c, vehicle, horizon), g) for c in all_cycles])

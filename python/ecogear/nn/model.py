@@ -1,0 +1,66 @@
+"""The NN optimiser (paper section 3): an MLP whose output is N pairs (one per horizon step)
+of G logits z, turned into relaxed binary controls by soft-argmax b = softmax(K z).
+
+Input (raw physical units, one float32 vector): speed_mps[N], accel_mps2[N],
+gear_onehot[G], then grade[N] if the grade input is enabled. The normalisation is a fixed
+affine map inside the model (fitted to the training data), so callers never scale inputs;
+the exporter folds it into the first layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class NetSpec:
+    horizon: int
+    num_gears: int
+    hidden: tuple[int, ...]
+    softargmax_k: float
+    use_grade: bool
+
+    @property
+    def num_inputs(self) -> int:
+        return self.horizon * (3 if self.use_grade else 2) + self.num_gears
+
+    def input_layout(self) -> list[dict]:
+        n, g = self.horizon, self.num_gears
+        layout = [
+            {"name": "speed_mps", "offset": 0, "size": n},
+            {"name": "accel_mps2", "offset": n, "size": n},
+            {"name": "gear_onehot", "offset": 2 * n, "size": g},
+        ]
+        if self.use_grade:
+            layout.append({"name": "grade", "offset": 2 * n + g, "size": n})
+        return layout
+
+
+class GearNet(nn.Module):
+    def __init__(self, spec: NetSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.register_buffer("in_mean", torch.zeros(spec.num_inputs))
+        self.register_buffer("in_std", torch.ones(spec.num_inputs))
+        layers: list[nn.Module] = []
+        width = spec.num_inputs
+        for h in spec.hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        layers.append(nn.Linear(width, spec.horizon * spec.num_gears))
+        self.mlp = nn.Sequential(*layers)
+
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        """z: (batch, N, G)."""
+        z = self.mlp((x - self.in_mean) / self.in_std)
+        return z.reshape(-1, self.spec.horizon, self.spec.num_gears)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Relaxed binary controls B = softmax(K z) over gears: (batch, N, G)."""
+        return torch.softmax(self.spec.softargmax_k * self.logits(x), dim=-1)
+
+    def linear_layers(self) -> list[nn.Linear]:
+        return [m for m in self.mlp if isinstance(m, nn.Linear)]
