@@ -116,7 +116,29 @@ def train_main(argv: Sequence[str] | None = None) -> int:
 
 
 def codegen_main(argv: Sequence[str] | None = None) -> int:
-    return _not_yet("ecogear-codegen")
+    p = argparse.ArgumentParser(prog="ecogear-codegen",
+                                description="Generate the C controller from model.onnx.")
+    p.add_argument("--model", metavar="DIR", required=True, help="folder from ecogear-train")
+    p.add_argument("--target", choices=("arm", "host"), default="arm")
+    p.add_argument("--out", metavar="OUT", required=True, help="output folder (replaced)")
+    p.add_argument("--prefix", help="C symbol prefix (default: codegen.prefix of the model)")
+    p.add_argument("--build", action="store_true", help="configure and build with CMake")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        import shlex
+
+        from .codegen.generate import generate
+
+        command = shlex.join(["ecogear-codegen", *(argv if argv is not None else sys.argv[1:])])
+        res = generate(Path(args.model), Path(args.out), args.target, args.prefix, args.build,
+                       command)
+        state = "unchanged (inputs hash match)" if res["unchanged"] else "written"
+        print(f"{args.out}: {res['prefix']} controller for {args.target}, {state}"
+              + (", built in build/" if args.build else ""))
+        return 0
+
+    return _run("ecogear-codegen", body)
 
 
 def bench_main(argv: Sequence[str] | None = None) -> int:

@@ -258,3 +258,10 @@ def load_config(path: str | Path | None = None, preset: str = "default") -> Conf
         cfg = dataclasses.replace(cfg, base_dir=str(p.resolve().parent))
     _validate(cfg, src)
     return cfg
+
+
+def config_from_dict(raw: dict[str, Any], where: str) -> Config:
+    """A Config from Config.to_dict() output (e.g. a manifest), validated like a file."""
+    cfg = _apply(Config(), raw, where)
+    _validate(cfg, where)
+    return cfg

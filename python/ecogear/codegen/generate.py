@@ -1,0 +1,268 @@
+"""`ecogear-codegen`: model.onnx + manifest.json -> C sources, self-test, benchmark, ECU task
+example and a CMake project; optionally configured and built for the host or the ARM target.
+
+Output replaces OUT atomically: sources are rendered into a temporary folder, swapped in,
+and (with --build) built; if anything fails, the previous OUT is put back.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import numpy as np
+
+from .. import __version__
+from ..config import Config, config_from_dict
+from ..errors import EcogearError
+from ..nn.artifacts import load_model, load_onnx
+from ..resources import runtime_dir, templates_dir
+from .ir import ACT, GraphIR, blocked, pad4, read_graph
+
+TOL_LOGIT = 1e-5
+TOL_MARGIN = 1e-5
+GOLDEN_WINDOWS = 48
+BENCH_WINDOWS = 256
+
+
+def lit(x: float) -> str:
+    """Exact float32 C literal."""
+    v = float(np.float32(x))
+    if not math.isfinite(v):
+        raise EcogearError(f"non-finite weight {v}")
+    s = format(v, ".9g")
+    if "e" not in s and "." not in s:
+        s += ".0"
+    return s + "f"
+
+
+def lits(a: np.ndarray, per_line: int = 8, indent: str = "    ") -> str:
+    flat = [lit(v) for v in np.asarray(a, dtype=np.float32).reshape(-1)]
+    return "\n".join(indent + ", ".join(flat[i: i + per_line]) + ","
+                     for i in range(0, len(flat), per_line))
+
+
+def dlit(x: float) -> str:
+    return repr(float(x))
+
+
+def _env() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())),
+                              undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True)
+
+
+def _golden_windows(cfg: Config, count: int, seed: int):
+    from ..cycles import BUNDLED, load_cycle
+    from ..problem import CycleProblem
+    from ..vehicle import Vehicle
+
+    vehicle = Vehicle(cfg)
+    rng = np.random.default_rng(seed)
+    speeds, accels = [], []
+    for name in BUNDLED:
+        p = CycleProblem(load_cycle(name, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
+        for t in rng.choice(p.num_steps, count // len(BUNDLED), replace=False):
+            w = p.window(int(t))
+            speeds.append(w.speed_mps)
+            accels.append(w.accel_mps2)
+    return vehicle, np.array(speeds, np.float32), np.array(accels, np.float32)
+
+
+def _context(ir: GraphIR, manifest: dict, cfg: Config, model_dir: Path, command: str) -> dict:
+    n, g = ir.horizon, ir.num_gears
+    use_grade = bool(manifest["network"].get("use_grade"))
+    if use_grade:
+        raise EcogearError(f"{model_dir}: models with the grade input are not supported by "
+                           "the code generator yet (training.use_grade = false)")
+    if ir.num_inputs != 2 * n + g:
+        raise EcogearError(f"{model_dir}/model.onnx: input size {ir.num_inputs} != 2N+G")
+    if ir.layers[0].activation == "none" or len(ir.layers) < 2:
+        raise EcogearError(f"{model_dir}/model.onnx: need at least one hidden layer")
+    hidden = []
+    for i, layer in enumerate(ir.layers[:-1]):
+        w = layer.weight
+        out4 = -(-w.shape[0] // 4) * 4
+        entry: dict[str, Any] = {"n_out": w.shape[0], "out4": out4, "act": layer.activation,
+                                 "act_code": ACT[layer.activation]}
+        if i == 0:
+            cols = w[:, : 2 * n]
+            gear_bias = [pad4(layer.bias + w[:, 2 * n + k]) for k in range(g)]
+            entry["gear_bias_text"] = [", ".join(lit(v) for v in row) for row in gear_bias]
+        else:
+            cols = w
+            if w.shape[1] != hidden[-1]["out4"]:  # previous layer padded: zero input columns
+                cols = np.concatenate([w, np.zeros((w.shape[0], hidden[-1]["out4"] - w.shape[1]),
+                                                   np.float32)], axis=1)
+            entry["b_text"] = lits(pad4(layer.bias))
+        bw = blocked(cols)
+        entry.update(n_in=cols.shape[1], w_size=bw.size, w_text=lits(bw))
+        hidden.append(entry)
+    last = ir.layers[-1]
+    last_in = hidden[-1]["out4"]
+    w_out = np.zeros((n * g, last_in), np.float32)
+    w_out[:, : last.weight.shape[1]] = last.weight
+    v, mot, pr = cfg.vehicle, cfg.motor, cfg.problem
+    ratios = np.array(v.gear_ratios) * v.final_drive
+    w_max = mot.max_speed_rpm * math.pi / 30
+    top_speed = w_max * v.wheel_radius_m / ratios.min()
+    return {
+        "version": __version__, "weights_hash": manifest["weights_sha256"],
+        "config_hash": manifest["config_sha256"], "command": command,
+        "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
+        "dt": dlit(pr.dt_s), "hidden": hidden, "last_in": last_in, "n_in1": 2 * n,
+        "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
+        "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
+        "b_out_text": lits(last.bias),
+        "top_speed": lit(top_speed)[:-1],
+        "max_accel": lit(cfg.codegen.max_accel_mps2)[:-1],
+        "delta_m": dlit(v.rotating_mass_factor * v.mass_kg), "aero": dlit(v.aero_coeff_kg_per_m),
+        "road": dlit(v.mass_kg * v.gravity_mps2 * v.rolling_resistance),
+        "wheel_r": dlit(v.wheel_radius_m), "eta": dlit(v.transmission_efficiency),
+        "w_max": dlit(w_max), "t_peak": dlit(mot.peak_torque_nm), "p_peak": dlit(mot.peak_power_w),
+        "ratios": ", ".join(dlit(r) for r in ratios),
+        "tol_logit": format(TOL_LOGIT, "g"), "tol_margin": format(TOL_MARGIN, "g"),
+    }
+
+
+def _golden(ctx: dict, model_dir: Path, cfg: Config) -> None:
+    """Golden vectors from PyTorch (model.pt, hash-checked) for the self-test; windows for
+    the benchmark."""
+    import torch
+
+    from ..nn.controller import shielded_argmax
+    from ..nn.features import window_features
+
+    net, _ = load_model(model_dir)
+    n, g = ctx["N"], ctx["G"]
+    vehicle, sp, ac = _golden_windows(cfg, GOLDEN_WINDOWS, 1)
+    cases = []
+    for k in range(len(sp)):
+        allowed = vehicle.step_table(sp[k, :1].astype(np.float64),
+                                     ac[k, :1].astype(np.float64)).allowed[0]
+        for gear in range(g):
+            x = window_features(sp[k: k + 1], ac[k: k + 1], np.array([gear]), net.spec)
+            with torch.no_grad():
+                z = net.logits(torch.from_numpy(x))[0].numpy()
+            top = np.sort(z[0])
+            raw = int(np.argmax(z[0]))
+            chosen = shielded_argmax(z[0], allowed)
+            cases.append({
+                "speed": ", ".join(lit(v) for v in sp[k]),
+                "accel": ", ".join(lit(v) for v in ac[k]),
+                "gear": gear, "expect_gear": chosen, "expect_status": 0 if chosen == raw else 2,
+                "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z.ravel()),
+            })
+    ctx["cases"] = cases
+    ctx["nan_row"] = ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"])
+    _, bs, ba = _golden_windows(cfg, BENCH_WINDOWS, 2)
+    ctx["windows"] = [{"speed": ", ".join(lit(v) for v in bs[k]),
+                       "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))]
+    ctx["window_gears"] = ", ".join(str(k % g) for k in range(len(bs)))
+    from ..cycles import load_cycle
+
+    trace = load_cycle("nedc", cfg.problem.dt_s).speed_mps[:196]
+    ctx["ecu_trace"] = ", ".join(lit(v) for v in trace)
+
+
+FILES = {
+    "controller.h.j2": "{p}_controller.h", "controller.c.j2": "{p}_controller.c",
+    "weights.h.j2": "{p}_weights.h", "weights.c.j2": "{p}_weights.c",
+    "selftest.c.j2": "{p}_selftest.c", "bench.c.j2": "{p}_bench.c",
+    "ecu_task.c.j2": "{p}_ecu_task.c", "CMakeLists.txt.j2": "CMakeLists.txt",
+    "arm-cortex-a15.cmake.j2": "cmake/arm-cortex-a15.cmake",
+}
+
+
+def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str, str], dict]:
+    model, manifest = load_onnx(model_dir)
+    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config")
+    if prefix is not None:
+        import dataclasses
+
+        if not prefix.isidentifier() or not prefix.isascii():
+            raise EcogearError(f"--prefix: not a C identifier: {prefix!r}")
+        cfg = dataclasses.replace(cfg, codegen=dataclasses.replace(cfg.codegen, prefix=prefix))
+    ir = read_graph(model, f"{model_dir}/model.onnx")
+    ctx = _context(ir, manifest, cfg, model_dir, command)
+    _golden(ctx, model_dir, cfg)
+    env = _env()
+    p = ctx["prefix"]
+    out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in FILES.items()}
+    for f in runtime_dir().glob("*.h"):
+        out[f"runtime/{f.name}"] = f.read_text(encoding="utf-8")
+    stamp = hashlib.sha256(json.dumps(sorted(out.items())).encode()).hexdigest()
+    return out, {"prefix": p, "inputs_sha256": stamp, "weights_sha256": ctx["weights_hash"]}
+
+
+def _run(cmd: list[str], cwd: Path | None = None) -> None:
+    try:
+        r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise EcogearError(f"{cmd[0]}: not installed (see README set-up)") from None
+    if r.returncode != 0:
+        tail = (r.stdout + r.stderr).strip().splitlines()[-15:]
+        sys.stderr.write("\n".join(tail) + "\n")
+        raise EcogearError(f"build failed: {shlex.join(cmd)}")
+
+
+def build(out: Path, target: str) -> Path:
+    bdir = out / "build"
+    cmd = ["cmake", "-S", str(out), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"]
+    if target == "arm":
+        cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={out / 'cmake' / 'arm-cortex-a15.cmake'}")
+    _run(cmd)
+    _run(["cmake", "--build", str(bdir), "-j", "2"])
+    return bdir
+
+
+def generate(model_dir: Path, out: Path, target: str, prefix: str | None, do_build: bool,
+             command: str) -> dict:
+    if out.exists() and not out.is_dir():
+        raise EcogearError(f"--out: {out} exists and is not a folder")
+    files, stamp = render(model_dir, prefix, command)
+    stamp["target"] = target
+    stamp_path = out / ".ecogear-codegen.json"
+    if stamp_path.exists() and not do_build:
+        try:
+            if json.loads(stamp_path.read_text()) == stamp:
+                return {"unchanged": True, **stamp}
+        except (json.JSONDecodeError, OSError):
+            pass
+    parent = out.resolve().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    backup = None
+    swapped = False
+    try:
+        for rel, text in files.items():
+            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+            (tmp / rel).write_text(text, encoding="utf-8")
+        (tmp / ".ecogear-codegen.json").write_text(json.dumps(stamp), encoding="utf-8")
+        if out.exists():
+            backup = parent / f".{out.name}.old"
+            shutil.rmtree(backup, ignore_errors=True)
+            out.rename(backup)
+        tmp.rename(out)
+        swapped = True
+        if do_build:
+            build(out, target)
+    except BaseException:
+        if swapped:
+            shutil.rmtree(out, ignore_errors=True)
+        if backup is not None and backup.exists():
+            backup.rename(out)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if backup is not None:
+        shutil.rmtree(backup, ignore_errors=True)
+    return {"unchanged": False, **stamp}

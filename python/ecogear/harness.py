@@ -1,0 +1,78 @@
+"""ctypes binding of a generated host controller (argtypes/restype declared for every call),
+and a closed-loop Controller that runs the C."""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+from .errors import EcogearError
+from .problem import Window
+from .vehicle import Vehicle
+
+STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", -1: "ERR_ARG"}
+
+
+class CLib:
+    def __init__(self, path: str | Path, prefix: str | None = None) -> None:
+        path = Path(path)
+        if not path.is_file():
+            raise EcogearError(f"{path}: shared library not found")
+        prefix = prefix or path.name.removeprefix("lib").removesuffix("_controller.so")
+        try:
+            # RTLD_LOCAL and a fresh handle per path: two controllers never share symbols.
+            self.lib = ctypes.CDLL(str(path.resolve()), mode=ctypes.RTLD_LOCAL)
+            step = getattr(self.lib, f"{prefix}_step")
+            plan = getattr(self.lib, f"{prefix}_plan")
+            model_hash = getattr(self.lib, f"{prefix}_model_hash")
+        except (OSError, AttributeError) as e:
+            raise EcogearError(f"{path}: not an ecogear controller ({e})") from None
+        fp = ctypes.POINTER(ctypes.c_float)
+        step.argtypes = [fp, fp, ctypes.c_int32, ctypes.POINTER(ctypes.c_int32)]
+        step.restype = ctypes.c_int
+        plan.argtypes = [fp, fp, ctypes.c_int32, fp]
+        plan.restype = ctypes.c_int
+        model_hash.argtypes = []
+        model_hash.restype = ctypes.c_char_p
+        self._step, self._plan = step, plan
+        self.model_hash = model_hash().decode()
+        self.path = path
+
+    @staticmethod
+    def _f32(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=np.float32)
+
+    def step(self, speed: np.ndarray, accel: np.ndarray, gear: int) -> tuple[int, int]:
+        """(status, next gear)."""
+        s, a = self._f32(speed), self._f32(accel)
+        out = ctypes.c_int32(-99)
+        fp = ctypes.POINTER(ctypes.c_float)
+        st = self._step(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gear, ctypes.byref(out))
+        return int(st), int(out.value)
+
+    def plan(self, speed: np.ndarray, accel: np.ndarray, gear: int, n: int,
+             g: int) -> tuple[int, np.ndarray]:
+        s, a = self._f32(speed), self._f32(accel)
+        scores = np.zeros(n * g, np.float32)
+        fp = ctypes.POINTER(ctypes.c_float)
+        st = self._plan(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gear,
+                        scores.ctypes.data_as(fp))
+        return int(st), scores.reshape(n, g)
+
+
+class CController:
+    name = "c"
+
+    def __init__(self, lib_path: str | Path, vehicle: Vehicle) -> None:
+        self.lib = CLib(lib_path)
+        self.statuses: dict[str, int] = {}
+
+    def decide(self, window: Window, gear: int, held_steps: int) -> int:
+        st, g = self.lib.step(window.speed_mps, window.accel_mps2, gear)
+        name = STATUS.get(st, str(st))
+        self.statuses[name] = self.statuses.get(name, 0) + 1
+        if st < 0:
+            raise EcogearError(f"{self.lib.path}: ecogear_step returned {name}")
+        return g
