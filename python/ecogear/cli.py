@@ -154,11 +154,43 @@ def demo_main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def body() -> int:
+        import subprocess
+
         from .report import splice_readme
 
         out = Path(args.out)
         base = ["--preset", args.preset] + (["--config", args.config] if args.config else [])
+        model = out / "model"
+        steps = [
+            ("train", lambda: train_main(base + ["--out", str(model)])),
+            ("generate+build host", lambda: codegen_main(
+                ["--model", str(model), "--target", "host", "--out", str(out / "c_host"),
+                 "--build"])),
+            ("generate+build arm", lambda: codegen_main(
+                ["--model", str(model), "--target", "arm", "--out", str(out / "c_arm"),
+                 "--build"])),
+        ]
+        for name, step in steps:
+            print(f"== {name}", flush=True)
+            if step():
+                return 2
+        for name, cmd in [
+            ("host self-test", [str(out / "c_host/build/ecogear_selftest")]),
+            ("ARM self-test (qemu-arm -cpu cortex-a15)",
+             ["qemu-arm", "-cpu", "cortex-a15", str(out / "c_arm/build/ecogear_selftest")]),
+        ]:
+            print(f"== {name}", flush=True)
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            print(r.stdout.strip().splitlines()[-1] if r.stdout.strip() else r.stderr)
+            if r.returncode:
+                raise EcogearError(f"{name} failed: {' '.join(cmd)}")
+        print("== closed-loop evaluation", flush=True)
         rc = eval_main(base + ["--cycle", "nedc", "--cycle", "wltc3b", "--cycle", "udds",
+                               "--controller", "dp", "--controller", "bonmin",
+                               "--controller", "rule", "--controller", "rule-tuned",
+                               "--controller", "nn", "--controller", "c",
+                               "--model", str(model),
+                               "--c-lib", str(out / "c_host/build/libecogear_controller.so"),
                                "--json", str(out / "eval.json"),
                                "--markdown", str(out / "eval.md"),
                                "--plot", str(out / "plots")])

@@ -103,7 +103,8 @@ class TrainingConfig:
     batch_size: int = _pos(default=1024)
     seed: int = 0
     w_cost: float = _pos(default=1.0)
-    w_binary: float = _nonneg(default=0.05)
+    # Weight of the B(1-B) penalty; 0.2 measured best of {0, 0.05, 0.2} on the default preset.
+    w_binary: float = _nonneg(default=0.2)
     use_grade: bool = False
     augment: bool = True
 
@@ -141,7 +142,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # As in the paper: no shift cost, no dwell, trained on NEDC only.
     "paper": {
         "problem": {"shift_cost_j": 0.0, "min_dwell_s": 0.0},
-        "training": {"cycles": ["nedc"], "validation_cycle": "nedc", "augment": False},
+        "training": {"cycles": ["nedc"], "validation_cycle": "nedc", "augment": False,
+                     "w_binary": 0.05},
     },
 }
 

@@ -219,7 +219,7 @@ def build(out: Path, target: str) -> Path:
     bdir = out / "build"
     cmd = ["cmake", "-S", str(out), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"]
     if target == "arm":
-        cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={out / 'cmake' / 'arm-cortex-a15.cmake'}")
+        cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={(out / 'cmake' / 'arm-cortex-a15.cmake').resolve()}")
     _run(cmd)
     _run(["cmake", "--build", str(bdir), "-j", "2"])
     return bdir
