@@ -39,3 +39,12 @@ def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
            "sys.exit(m(sys.argv[1:]))"
     return subprocess.run([sys.executable, "-c", code, *rest], capture_output=True, text=True,
                           cwd=cwd, timeout=1800)
+
+
+@pytest.fixture(scope="session")
+def trained_model(tmp_path_factory):
+    """A short real training run (60 epochs) written through the CLI, shared by the tests."""
+    out = tmp_path_factory.mktemp("model")
+    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out

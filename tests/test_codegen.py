@@ -30,11 +30,8 @@ QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    out = tmp_path_factory.mktemp("model")
-    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--no-progress")
-    assert r.returncode == 0, r.stderr
-    return out
+def model(trained_model):
+    return trained_model
 
 
 @pytest.fixture(scope="module")

@@ -29,12 +29,8 @@ def _short_cfg(epochs=40, preset="default", **training):
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    """A short real training run written through the CLI."""
-    out = tmp_path_factory.mktemp("model")
-    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--no-progress")
-    assert r.returncode == 0, r.stderr
-    return out
+def trained(trained_model):
+    return trained_model
 
 
 def test_shapes_and_layout():
