@@ -32,6 +32,16 @@ def nedc_problem(cfg, vehicle):
     return CycleProblem(load_cycle("nedc"), vehicle, cfg.problem.horizon)
 
 
+def error_from(path: Path, body: str, load) -> str:
+    """Writes body to path, calls load(path) and returns the EcogearError message it raises."""
+    from ecogear.errors import EcogearError
+
+    path.write_text(body)
+    with pytest.raises(EcogearError) as e:
+        load(path)
+    return str(e.value)
+
+
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     """Runs a console script the way a user does (python -m keeps it on this interpreter)."""
     prog, *rest = args

@@ -11,7 +11,6 @@ import numpy as np
 import onnx
 import pytest
 import torch
-from onnx import TensorProto, helper
 
 from ecogear.config import load_config
 from ecogear.cycles import load_cycle
@@ -97,7 +96,7 @@ def test_c_matches_pytorch_in_closed_loop(host, model):
 
     for name in ("nedc", "wltc3b", "udds"):
         p = CycleProblem(load_cycle(name), vehicle, 8)
-        c = CController(host / "build" / "libecogear_controller.so", vehicle)
+        c = CController(host / "build" / "libecogear_controller.so")
         rc = simulate(p, c, costs)
         rt = simulate(p, NNController(net), costs)
         differ = np.flatnonzero(rc.gears != rt.gears)
@@ -236,7 +235,6 @@ def test_unsupported_op_is_refused_naming_it(model, tmp_path):
     r = run_cli("ecogear-codegen", "--model", str(bad), "--target", "host", "--out", str(out))
     assert r.returncode == 2
     assert "unsupported ONNX op Sigmoid" in r.stderr and not out.exists()
-    assert helper and TensorProto  # onnx helpers importable for graph surgery
 
 
 def test_failed_build_leaves_out_as_it_was(model, tmp_path):

@@ -1,9 +1,8 @@
 import pytest
 
 from ecogear.config import load_config
-from ecogear.errors import EcogearError
 
-from .conftest import run_cli
+from .conftest import error_from, run_cli
 
 
 def test_defaults_match_paper_table1():
@@ -52,11 +51,7 @@ def test_file_overrides_preset(tmp_path):
     ],
 )
 def test_bad_config_names_the_field(tmp_path, body, message):
-    f = tmp_path / "c.toml"
-    f.write_text(body)
-    with pytest.raises(EcogearError, match=None) as e:
-        load_config(f)
-    assert message in str(e.value)
+    assert message in error_from(tmp_path / "c.toml", body, load_config)
 
 
 def test_cli_reports_one_line(tmp_path):

@@ -4,6 +4,8 @@ import pytest
 from ecogear.cycles import load_cycle, nedc_trace, parse_cycle_csv
 from ecogear.errors import EcogearError
 
+from .conftest import error_from
+
 
 def test_nedc_regulation_figures():
     c = load_cycle("nedc")
@@ -51,10 +53,8 @@ def test_user_csv_kmh_grade_and_resampling(tmp_path):
 ])
 def test_bad_csv_names_the_line(tmp_path, body, msg):
     f = tmp_path / "bad.csv"
-    f.write_text(body)
-    with pytest.raises(EcogearError) as e:
-        parse_cycle_csv(f, 1.0)
-    assert msg in str(e.value) and str(f) in str(e.value)
+    err = error_from(f, body, lambda p: parse_cycle_csv(p, 1.0))
+    assert msg in err and str(f) in err
 
 
 def test_unknown_cycle_name():

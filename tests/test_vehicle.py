@@ -2,9 +2,10 @@ import numpy as np
 import pytest
 
 from ecogear.config import load_config
-from ecogear.errors import EcogearError
 from ecogear.motor import RPM, generate_map, load_map_csv, loss_model_w
 from ecogear.vehicle import Vehicle
+
+from .conftest import error_from
 
 
 def test_wheel_force_matches_hand_calculation(vehicle):
@@ -115,10 +116,8 @@ def test_user_map_csv(tmp_path):
 ])
 def test_bad_map_csv(tmp_path, body, msg):
     f = tmp_path / "m.csv"
-    f.write_text(body)
-    with pytest.raises(EcogearError) as e:
-        load_map_csv(f)
-    assert msg in str(e.value) and str(f) in str(e.value)
+    err = error_from(f, body, load_map_csv)
+    assert msg in err and str(f) in err
 
 
 def test_any_number_of_gears(tmp_path):

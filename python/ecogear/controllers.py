@@ -84,7 +84,7 @@ def build_controller(name: str, ctx: Context):
             raise EcogearError("--controller c: needs --c-lib PATH (host shared library)")
         from .harness import CController
 
-        return CController(ctx.c_lib, ctx.vehicle)
+        return CController(ctx.c_lib)
     raise EcogearError(f"--controller: unknown controller {name!r} (known: {', '.join(KNOWN)})")
 
 

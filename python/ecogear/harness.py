@@ -10,7 +10,6 @@ import numpy as np
 
 from .errors import EcogearError
 from .problem import Window
-from .vehicle import Vehicle
 
 STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", -1: "ERR_ARG"}
 
@@ -65,14 +64,11 @@ class CLib:
 class CController:
     name = "c"
 
-    def __init__(self, lib_path: str | Path, vehicle: Vehicle) -> None:
+    def __init__(self, lib_path: str | Path) -> None:
         self.lib = CLib(lib_path)
-        self.statuses: dict[str, int] = {}
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
         st, g = self.lib.step(window.speed_mps, window.accel_mps2, gear)
-        name = STATUS.get(st, str(st))
-        self.statuses[name] = self.statuses.get(name, 0) + 1
         if st < 0:
-            raise EcogearError(f"{self.lib.path}: ecogear_step returned {name}")
+            raise EcogearError(f"{self.lib.path}: step returned {STATUS.get(st, st)}")
         return g

@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_path
+from .atomic import atomic_path, write_text
+from .errors import EcogearError
 from .problem import CycleProblem
 from .sim import SimResult
 from .vehicle import Vehicle
@@ -22,14 +23,19 @@ PAPER_NEDC = {
 
 def cycle_rows(cycle: dict[str, Any]) -> list[list[str]]:
     ctrls = cycle["controllers"]
-    rule = ctrls.get("rule", {}).get("energy_kwh")
-    tuned = ctrls.get("rule-tuned", {}).get("energy_kwh")
     dp = ctrls.get("dp", {}).get("objective_kwh")
+
+    def rel(name: str, r: dict, base: str, key: str, fmt: str) -> str:
+        # The base against itself is 0 by definition; cycle_entry leaves that field out.
+        if base not in ctrls:
+            return "-"
+        return format(r.get(key, 0.0) if name != base else 0.0, fmt)
+
     rows = []
     for name, r in ctrls.items():
-        saving = f"{100 * (rule - r['energy_kwh']) / rule:+.2f}" if rule else "-"
-        saving_t = f"{100 * (tuned - r['energy_kwh']) / tuned:+.2f}" if tuned else "-"
-        vs_dp = f"{100 * (r['objective_kwh'] - dp) / dp:+.3f}" if dp else "-"
+        vs_dp = rel(name, r, "dp", "gap_to_dp_pct", "+.3f")
+        saving = rel(name, r, "rule", "saving_vs_rule_pct", "+.2f")
+        saving_t = rel(name, r, "rule-tuned", "saving_vs_rule_tuned_pct", "+.2f")
         differs = f"{100 * r['differs_from_dp']:.1f}" if "differs_from_dp" in r else "-"
         rows.append([
             name, f"{r['energy_kwh']:.4f}", f"{r['objective_kwh']:.4f}", vs_dp, saving, saving_t,
@@ -81,15 +87,11 @@ BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 def splice_readme(readme: Path, table_md: str) -> None:
     """Replaces the text between the results markers with a freshly generated table."""
-    from .errors import EcogearError
-
     text = readme.read_text(encoding="utf-8")
     if BEGIN not in text or END not in text:
         raise EcogearError(f"{readme}: no {BEGIN} ... {END} markers")
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    from .atomic import write_text
-
     write_text(readme, f"{head}{BEGIN}\n{table_md.strip()}\n{END}{tail}")
 
 

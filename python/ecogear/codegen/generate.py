@@ -20,12 +20,19 @@ from typing import Any
 
 import jinja2
 import numpy as np
+import torch
 
 from .. import __version__
 from ..config import Config, config_from_dict
+from ..cycles import BUNDLED, load_cycle
 from ..errors import EcogearError
-from ..nn.artifacts import load_model, load_onnx
+from ..nn.artifacts import load_net, load_onnx
+from ..nn.controller import shielded_argmax
+from ..nn.features import window_features
+from ..nn.model import GearNet
+from ..problem import CycleProblem
 from ..resources import runtime_dir, templates_dir
+from ..vehicle import Vehicle
 from .ir import ACT, GraphIR, blocked, pad4, read_graph
 
 TOL_LOGIT = 1e-5
@@ -61,24 +68,20 @@ def _env() -> jinja2.Environment:
                               lstrip_blocks=True, keep_trailing_newline=True)
 
 
-def _golden_windows(cfg: Config, count: int, seed: int):
-    from ..cycles import BUNDLED, load_cycle
-    from ..problem import CycleProblem
-    from ..vehicle import Vehicle
-
-    vehicle = Vehicle(cfg)
+def _sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """`count` windows spread evenly over the cycles: float32 (speed, accel), (count, N)."""
     rng = np.random.default_rng(seed)
     speeds, accels = [], []
-    for name in BUNDLED:
-        p = CycleProblem(load_cycle(name, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
-        for t in rng.choice(p.num_steps, count // len(BUNDLED), replace=False):
+    for p in problems:
+        for t in rng.choice(p.num_steps, count // len(problems), replace=False):
             w = p.window(int(t))
             speeds.append(w.speed_mps)
             accels.append(w.accel_mps2)
-    return vehicle, np.array(speeds, np.float32), np.array(accels, np.float32)
+    return np.array(speeds, np.float32), np.array(accels, np.float32)
 
 
-def _context(ir: GraphIR, manifest: dict, cfg: Config, model_dir: Path, command: str) -> dict:
+def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_dir: Path,
+             command: str) -> dict:
     n, g = ir.horizon, ir.num_gears
     use_grade = bool(manifest["network"].get("use_grade"))
     if use_grade:
@@ -112,9 +115,6 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, model_dir: Path, command:
     w_out = np.zeros((n * g, last_in), np.float32)
     w_out[:, : last.weight.shape[1]] = last.weight
     v, mot, pr = cfg.vehicle, cfg.motor, cfg.problem
-    ratios = np.array(v.gear_ratios) * v.final_drive
-    w_max = mot.max_speed_rpm * math.pi / 30
-    top_speed = w_max * v.wheel_radius_m / ratios.min()
     return {
         "version": __version__, "weights_hash": manifest["weights_sha256"],
         "config_hash": manifest["config_sha256"], "command": command,
@@ -123,55 +123,50 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, model_dir: Path, command:
         "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
         "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
         "b_out_text": lits(last.bias),
-        "top_speed": lit(top_speed)[:-1],
-        "max_accel": lit(cfg.codegen.max_accel_mps2)[:-1],
+        "top_speed": lit(vehicle.top_speed_mps),
+        "max_accel": lit(cfg.codegen.max_accel_mps2),
         "delta_m": dlit(v.rotating_mass_factor * v.mass_kg), "aero": dlit(v.aero_coeff_kg_per_m),
         "road": dlit(v.mass_kg * v.gravity_mps2 * v.rolling_resistance),
         "wheel_r": dlit(v.wheel_radius_m), "eta": dlit(v.transmission_efficiency),
-        "w_max": dlit(w_max), "t_peak": dlit(mot.peak_torque_nm), "p_peak": dlit(mot.peak_power_w),
-        "ratios": ", ".join(dlit(r) for r in ratios),
+        "w_max": dlit(vehicle.motor.max_speed), "t_peak": dlit(mot.peak_torque_nm),
+        "p_peak": dlit(mot.peak_power_w),
+        "ratios": ", ".join(dlit(r) for r in vehicle.ratios),
         "tol_logit": format(TOL_LOGIT, "g"), "tol_margin": format(TOL_MARGIN, "g"),
     }
 
 
-def _golden(ctx: dict, model_dir: Path, cfg: Config) -> None:
-    """Golden vectors from PyTorch (model.pt, hash-checked) for the self-test; windows for
-    the benchmark."""
-    import torch
-
-    from ..nn.controller import shielded_argmax
-    from ..nn.features import window_features
-
-    net, _ = load_model(model_dir)
-    n, g = ctx["N"], ctx["G"]
-    vehicle, sp, ac = _golden_windows(cfg, GOLDEN_WINDOWS, 1)
+def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int) -> dict:
+    """Golden vectors from PyTorch for the self-test, windows for the benchmark, and a trace
+    for the ECU task example."""
+    sp, ac = _sample_windows(problems, GOLDEN_WINDOWS, 1)
+    # Every window with every current gear, in one batch.
+    gears = np.tile(np.arange(g), len(sp))
+    x = window_features(np.repeat(sp, g, 0), np.repeat(ac, g, 0), gears, net.spec)
+    with torch.no_grad():
+        z = net.logits(torch.from_numpy(x)).numpy()
+    allowed = vehicle.step_table(sp[:, 0].astype(np.float64), ac[:, 0].astype(np.float64)).allowed
     cases = []
-    for k in range(len(sp)):
-        allowed = vehicle.step_table(sp[k, :1].astype(np.float64),
-                                     ac[k, :1].astype(np.float64)).allowed[0]
-        for gear in range(g):
-            x = window_features(sp[k: k + 1], ac[k: k + 1], np.array([gear]), net.spec)
-            with torch.no_grad():
-                z = net.logits(torch.from_numpy(x))[0].numpy()
-            top = np.sort(z[0])
-            raw = int(np.argmax(z[0]))
-            chosen = shielded_argmax(z[0], allowed)
-            cases.append({
-                "speed": ", ".join(lit(v) for v in sp[k]),
-                "accel": ", ".join(lit(v) for v in ac[k]),
-                "gear": gear, "expect_gear": chosen, "expect_status": 0 if chosen == raw else 2,
-                "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z.ravel()),
-            })
-    ctx["cases"] = cases
-    ctx["nan_row"] = ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"])
-    _, bs, ba = _golden_windows(cfg, BENCH_WINDOWS, 2)
-    ctx["windows"] = [{"speed": ", ".join(lit(v) for v in bs[k]),
-                       "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))]
-    ctx["window_gears"] = ", ".join(str(k % g) for k in range(len(bs)))
-    from ..cycles import load_cycle
-
-    trace = load_cycle("nedc", cfg.problem.dt_s).speed_mps[:196]
-    ctx["ecu_trace"] = ", ".join(lit(v) for v in trace)
+    for i, gear in enumerate(gears):
+        k = i // g
+        top = np.sort(z[i, 0])
+        chosen = shielded_argmax(z[i, 0], allowed[k])
+        cases.append({
+            "speed": ", ".join(lit(v) for v in sp[k]),
+            "accel": ", ".join(lit(v) for v in ac[k]),
+            "gear": int(gear), "expect_gear": chosen,
+            "expect_status": 0 if chosen == int(np.argmax(z[i, 0])) else 2,
+            "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z[i].ravel()),
+        })
+    bs, ba = _sample_windows(problems, BENCH_WINDOWS, 2)
+    return {
+        "cases": cases,
+        "nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
+        "windows": [{"speed": ", ".join(lit(v) for v in bs[k]),
+                     "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))],
+        "window_gears": ", ".join(str(k % g) for k in range(len(bs))),
+        # the first ECE-15 elementary cycle (195 s)
+        "ecu_trace": ", ".join(lit(v) for v in problems[0].cycle.speed_mps[:196]),
+    }
 
 
 FILES = {
@@ -193,8 +188,12 @@ def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str,
             raise EcogearError(f"--prefix: not a C identifier: {prefix!r}")
         cfg = dataclasses.replace(cfg, codegen=dataclasses.replace(cfg.codegen, prefix=prefix))
     ir = read_graph(model, f"{model_dir}/model.onnx")
-    ctx = _context(ir, manifest, cfg, model_dir, command)
-    _golden(ctx, model_dir, cfg)
+    vehicle = Vehicle(cfg)
+    ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
+    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
+                for c in BUNDLED]  # nedc first
+    # load_onnx has verified the manifest's hashes of model.pt too.
+    ctx.update(_golden(load_net(model_dir), vehicle, problems, ctx["N"], ctx["G"]))
     env = _env()
     p = ctx["prefix"]
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in FILES.items()}
@@ -204,9 +203,9 @@ def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str,
     return out, {"prefix": p, "inputs_sha256": stamp, "weights_sha256": ctx["weights_hash"]}
 
 
-def _run(cmd: list[str], cwd: Path | None = None) -> None:
+def _run(cmd: list[str]) -> None:
     try:
-        r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+        r = subprocess.run(cmd, capture_output=True, text=True)
     except FileNotFoundError:
         raise EcogearError(f"{cmd[0]}: not installed (see README set-up)") from None
     if r.returncode != 0:
@@ -215,14 +214,13 @@ def _run(cmd: list[str], cwd: Path | None = None) -> None:
         raise EcogearError(f"build failed: {shlex.join(cmd)}")
 
 
-def build(out: Path, target: str) -> Path:
+def build(out: Path, target: str) -> None:
     bdir = out / "build"
     cmd = ["cmake", "-S", str(out), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"]
     if target == "arm":
         cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={(out / 'cmake' / 'arm-cortex-a15.cmake').resolve()}")
     _run(cmd)
     _run(["cmake", "--build", str(bdir), "-j", "2"])
-    return bdir
 
 
 def generate(model_dir: Path, out: Path, target: str, prefix: str | None, do_build: bool,

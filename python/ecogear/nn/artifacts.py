@@ -87,13 +87,18 @@ def read_manifest(model_dir: str | Path) -> dict:
 
 def load_model(model_dir: str | Path) -> tuple[GearNet, dict]:
     manifest = read_manifest(model_dir)
+    return load_net(model_dir), manifest
+
+
+def load_net(model_dir: str | Path) -> GearNet:
+    """model.pt of a folder whose manifest the caller has already verified."""
     path = Path(model_dir) / "model.pt"
     blob = torch.load(path, map_location="cpu", weights_only=True)
     spec = blob["spec"]
     spec["hidden"] = tuple(spec["hidden"])
     net = GearNet(NetSpec(**spec))
     net.load_state_dict(blob["state_dict"])
-    return net.eval(), manifest
+    return net.eval()
 
 
 def load_onnx(model_dir: str | Path) -> tuple[onnx.ModelProto, dict]:

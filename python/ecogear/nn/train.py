@@ -108,7 +108,7 @@ def train(cfg: Config, show_progress: bool = True) -> TrainResult:
             "final_loss": history[-1],
             "loss_history": history[:: max(1, len(history) // 50)],
             "validation_cycle": tc.validation_cycle,
-            "validation_gap_pct": closed_loop_gap(net, val, costs, dp_obj),
+            "validation_gap_pct": gap,  # measured after the last epoch
             "seconds": time.perf_counter() - t0,
         }
         return TrainResult(net, metrics)
