@@ -1,30 +1,54 @@
 /*
- * ecogear runtime: dense-layer kernels and a bounded-error tanh for generated controllers.
+ * ecogear runtime: dense-layer kernels, a bounded-error tanh and the input guard for
+ * generated controllers.
  *
  * Hand-written C99. Everything is `static inline`, so each generated controller gets its own
  * copy and two controllers with different prefixes link together without clashes.
  * No heap, no globals, no libm on the hot path.
  *
- * Weight layout ("blocked"): a layer with n_out outputs (padded to a multiple of 4) and n_in
- * inputs is stored as n_out/4 blocks; block j holds W[4j..4j+3][i] for i = 0..n_in-1,
- * interleaved: w[(j*n_in + i)*4 + r] = W[4j+r][i]. The NEON path reads one quad per input;
- * the scalar path reads the same array.
+ * Weight layout ("blocked"): a layer's outputs are padded with zero rows to a multiple of 16
+ * and cut into blocks of 32 outputs, the last one 16 wide if the padded count is an odd
+ * multiple of 16. A block of width bw starting at output o is stored at w + o*n_in,
+ * input-major: w[o*n_in + i*bw + r] = W[o+r][i]. Both paths read one contiguous run of bw
+ * weights per input, so a block's accumulators stay in registers (NEON: 8 quads) and x86
+ * compilers vectorise the scalar path.
  *
- * Floating point: the NEON path uses fused multiply-add (VFMA). The scalar path is written
- * as a*b+c; GCC contracts it to FMA where the target has one (ARM VFPv4) and not on x86-64
- * without -mfma. Tests bound the difference from PyTorch either way.
+ * Floating point: the NEON dense path multiply-accumulates by scalar (VMLA, not fused:
+ * ARMv7 has no by-lane VFMA); the NEON tanh and dot product use VFMA; NEON on ARMv7 flushes
+ * denormals to zero. The scalar path is written as a*b+c; GCC contracts it to FMA where the
+ * target has one (ARM VFPv4) and not on x86-64 without -mfma. Tests bound the difference
+ * from PyTorch on each path.
  */
 #ifndef ECOGEAR_KERNELS_H
 #define ECOGEAR_KERNELS_H
 
 #include <stdint.h>
 
-#if defined(__ARM_NEON) || defined(__ARM_NEON__)
+/* Three paths: NEON intrinsics (ARM), SSE2 intrinsics (x86-64 host builds: GCC keeps a
+ * vectorised accumulator array in memory, about 17,000 instructions per call), and portable
+ * scalar C for any other target. -DECOGEAR_PORTABLE forces the scalar path (tested). */
+#if (defined(__ARM_NEON) || defined(__ARM_NEON__)) && !defined(ECOGEAR_PORTABLE)
 #include <arm_neon.h>
 #define ECOGEAR_USE_NEON 1
 #else
 #define ECOGEAR_USE_NEON 0
 #endif
+#if defined(__SSE2__) && !ECOGEAR_USE_NEON && !defined(ECOGEAR_PORTABLE)
+#include <emmintrin.h>
+#define ECOGEAR_USE_SSE2 1
+#else
+#define ECOGEAR_USE_SSE2 0
+#endif
+
+/* The dense layers are forced inline, so their sizes are constants: the call, the
+ * callee-saved NEON registers and the argument shuffling cost about 40 instructions per
+ * block otherwise. */
+#if defined(__GNUC__)
+#define ECOGEAR_HOT_INLINE static inline __attribute__((always_inline))
+#else
+#define ECOGEAR_HOT_INLINE static inline
+#endif
+
 
 /* Rational approximation of tanh (odd 13/6 minimax, the coefficients of Eigen's ptanh_float),
  * input clamped to +-7.90531110763549805 where it reaches 1.0f. The maximum absolute error
@@ -65,120 +89,428 @@ static inline float ecogear_rt_tanhf(float x)
     return p / q;
 }
 
-#if ECOGEAR_USE_NEON
-/* Four lanes of the same approximation; the division is a reciprocal estimate refined by
- * two Newton steps, then one more correction of the quotient. */
-static inline float32x4_t ecogear_rt_tanhq(float32x4_t x)
+#if ECOGEAR_USE_SSE2
+/* The same operations as ecogear_rt_tanhf on four lanes (MINPS/MAXPS match the ternaries,
+ * NaN included; no FMA; a true division), so its results are bit-identical to the scalar
+ * path, which the test suite checks exhaustively. */
+static inline __m128 ecogear_rt_tanh_sse(__m128 x)
 {
-    const float32x4_t lim = vdupq_n_f32(ECOGEAR_TANH_CLAMP);
-    float32x4_t c = vmaxq_f32(vminq_f32(x, lim), vnegq_f32(lim));
-    float32x4_t x2 = vmulq_f32(c, c);
-    float32x4_t p = vdupq_n_f32(ECOGEAR_TANH_A13);
-    float32x4_t q = vdupq_n_f32(ECOGEAR_TANH_B6);
-    float32x4_t r, y;
-    p = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_A11), p, x2);
-    p = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_A9), p, x2);
-    p = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_A7), p, x2);
-    p = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_A5), p, x2);
-    p = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_A3), p, x2);
-    p = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_A1), p, x2);
-    p = vmulq_f32(p, c);
-    q = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_B4), q, x2);
-    q = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_B2), q, x2);
-    q = vfmaq_f32(vdupq_n_f32(ECOGEAR_TANH_B0), q, x2);
+    const __m128 c = _mm_max_ps(_mm_set1_ps(-ECOGEAR_TANH_CLAMP),
+                                _mm_min_ps(_mm_set1_ps(ECOGEAR_TANH_CLAMP), x));
+    const __m128 x2 = _mm_mul_ps(c, c);
+    __m128 p = _mm_set1_ps(ECOGEAR_TANH_A13), q = _mm_set1_ps(ECOGEAR_TANH_B6);
+    p = _mm_add_ps(_mm_mul_ps(p, x2), _mm_set1_ps(ECOGEAR_TANH_A11));
+    p = _mm_add_ps(_mm_mul_ps(p, x2), _mm_set1_ps(ECOGEAR_TANH_A9));
+    p = _mm_add_ps(_mm_mul_ps(p, x2), _mm_set1_ps(ECOGEAR_TANH_A7));
+    p = _mm_add_ps(_mm_mul_ps(p, x2), _mm_set1_ps(ECOGEAR_TANH_A5));
+    p = _mm_add_ps(_mm_mul_ps(p, x2), _mm_set1_ps(ECOGEAR_TANH_A3));
+    p = _mm_add_ps(_mm_mul_ps(p, x2), _mm_set1_ps(ECOGEAR_TANH_A1));
+    p = _mm_mul_ps(p, c);
+    q = _mm_add_ps(_mm_mul_ps(q, x2), _mm_set1_ps(ECOGEAR_TANH_B4));
+    q = _mm_add_ps(_mm_mul_ps(q, x2), _mm_set1_ps(ECOGEAR_TANH_B2));
+    q = _mm_add_ps(_mm_mul_ps(q, x2), _mm_set1_ps(ECOGEAR_TANH_B0));
+    return _mm_div_ps(p, q);
+}
+#endif
+
+#if ECOGEAR_USE_NEON
+/* The same rational function on four lanes, evaluated in Estrin's scheme with the
+ * coefficients held in vector lanes (VMLA by scalar): Horner would cost a register copy per
+ * step, since VFMA overwrites its addend. With y = c*c,
+ *   p = c * [(A1 + A3 y) + y^2 ((A5 + A7 y) + y^2 (A9 + A11 y + A13 y^2))]
+ *   q = (B0 + B2 y) + y^2 (B4 + B6 y)
+ * The quotient is a reciprocal estimate, one Newton step (16 bits), then one correction of
+ * the quotient itself, t += r*(p - q*t), which squares the relative error. The error
+ * against tanh is measured by the test suite under qemu. */
+typedef struct {
+    float32x4_t lim, nlim, k0, k1, k2;
+} ecogear_rt_tanhq_k;
+
+static inline ecogear_rt_tanhq_k ecogear_rt_tanhq_consts(void)
+{
+    static const float k[12] = {ECOGEAR_TANH_A1, ECOGEAR_TANH_A3, ECOGEAR_TANH_A5,
+                                ECOGEAR_TANH_A7, ECOGEAR_TANH_A9, ECOGEAR_TANH_A11,
+                                ECOGEAR_TANH_A13, ECOGEAR_TANH_B0, ECOGEAR_TANH_B2,
+                                ECOGEAR_TANH_B4, ECOGEAR_TANH_B6, 0.0f};
+    ecogear_rt_tanhq_k r;
+    r.k0 = vld1q_f32(k);
+    r.k1 = vld1q_f32(k + 4);
+    r.k2 = vld1q_f32(k + 8);
+    r.lim = vdupq_n_f32(ECOGEAR_TANH_CLAMP);
+    r.nlim = vnegq_f32(r.lim);
+    return r;
+}
+
+static inline float32x4_t ecogear_rt_tanhq_with(float32x4_t x, const ecogear_rt_tanhq_k *k)
+{
+    const float32x2_t a13 = vget_low_f32(k->k0), a57 = vget_high_f32(k->k0);
+    const float32x2_t a911 = vget_low_f32(k->k1), a13b0 = vget_high_f32(k->k1);
+    const float32x2_t b24 = vget_low_f32(k->k2), b6 = vget_high_f32(k->k2);
+    const float32x4_t c = vmaxq_f32(vminq_f32(x, k->lim), k->nlim);
+    const float32x4_t y = vmulq_f32(c, c), y2 = vmulq_f32(y, y);
+    float32x4_t e0 = vmlaq_lane_f32(vdupq_lane_f32(a13, 0), y, a13, 1);
+    float32x4_t e1 = vmlaq_lane_f32(vdupq_lane_f32(a57, 0), y, a57, 1);
+    float32x4_t e2 = vmlaq_lane_f32(vdupq_lane_f32(a911, 0), y, a911, 1);
+    float32x4_t f0 = vmlaq_lane_f32(vdupq_lane_f32(a13b0, 1), y, b24, 0);
+    float32x4_t f1 = vmlaq_lane_f32(vdupq_lane_f32(b24, 1), y, b6, 0);
+    float32x4_t p, q, r, t;
+    e2 = vmlaq_lane_f32(e2, y2, a13b0, 0);
+    e1 = vmlaq_f32(e1, y2, e2);
+    p = vmulq_f32(vmlaq_f32(e0, y2, e1), c);
+    q = vmlaq_f32(f0, y2, f1);
     r = vrecpeq_f32(q);
     r = vmulq_f32(r, vrecpsq_f32(q, r));
-    r = vmulq_f32(r, vrecpsq_f32(q, r));
-    y = vmulq_f32(p, r);
-    /* y += r * (p - q*y): brings the quotient to within an ulp or so of p/q. */
-    y = vfmaq_f32(y, r, vfmsq_f32(p, q, y));
-    return y;
+    t = vmulq_f32(p, r);
+    return vfmaq_f32(t, r, vfmsq_f32(p, q, t));
+}
+
+static inline float32x4_t ecogear_rt_tanhq(float32x4_t x)
+{
+    const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
+    return ecogear_rt_tanhq_with(x, &k);
 }
 #endif
 
-/* y = act(b + W x) for a blocked layer; n_out4 = outputs rounded up to 4.
- * act: 0 none, 1 tanh, 2 relu. */
-static inline void ecogear_rt_dense_blocked(const float *w, const float *b, const float *x,
-                                            float *y, int32_t n_out4, int32_t n_in, int act)
-{
-    int32_t j, i;
 #if ECOGEAR_USE_NEON
-    for (j = 0; j + 16 <= n_out4; j += 16) {
-        const float *wj = w + (j * n_in);
-        float32x4_t a0 = vld1q_f32(b + j), a1 = vld1q_f32(b + j + 4);
-        float32x4_t a2 = vld1q_f32(b + j + 8), a3 = vld1q_f32(b + j + 12);
-        for (i = 0; i < n_in; ++i) {
-            const float32x4_t xi = vdupq_n_f32(x[i]);
-            a0 = vfmaq_f32(a0, vld1q_f32(wj + 4 * i), xi);
-            a1 = vfmaq_f32(a1, vld1q_f32(wj + 4 * (n_in + i)), xi);
-            a2 = vfmaq_f32(a2, vld1q_f32(wj + 4 * (2 * n_in + i)), xi);
-            a3 = vfmaq_f32(a3, vld1q_f32(wj + 4 * (3 * n_in + i)), xi);
-        }
-        if (act == 1) {
-            a0 = ecogear_rt_tanhq(a0); a1 = ecogear_rt_tanhq(a1);
-            a2 = ecogear_rt_tanhq(a2); a3 = ecogear_rt_tanhq(a3);
-        } else if (act == 2) {
-            const float32x4_t z = vdupq_n_f32(0.0f);
-            a0 = vmaxq_f32(a0, z); a1 = vmaxq_f32(a1, z);
-            a2 = vmaxq_f32(a2, z); a3 = vmaxq_f32(a3, z);
-        }
-        vst1q_f32(y + j, a0); vst1q_f32(y + j + 4, a1);
-        vst1q_f32(y + j + 8, a2); vst1q_f32(y + j + 12, a3);
+#if defined(__GNUC__) && !defined(__clang__)
+/* Four quads in one VLDM with post-increment. GCC 12 has no vld1q_f32_x4 on AArch32,
+ * and for consecutive vld1q_f32 it puts every address in its own register (VLD1 takes no
+ * immediate offset): 35 instead of 23 instructions per 64 multiply-adds. */
+static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
+{
+    float32x4x4_t r;
+    __asm__("vldmia %1!, %h0" : "=w"(r), "+r"(*p) : "m"(*(const float(*)[16]) * p));
+    return r;
+}
+#else
+static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
+{
+    float32x4x4_t r;
+    r.val[0] = vld1q_f32(*p);
+    r.val[1] = vld1q_f32(*p + 4);
+    r.val[2] = vld1q_f32(*p + 8);
+    r.val[3] = vld1q_f32(*p + 12);
+    *p += 16;
+    return r;
+}
+#endif
+
+/* A += (16 weights at W) * X[L], W advanced. */
+#define ECOGEAR_MLA16(A, W, X, L)                                                             \
+    do {                                                                                      \
+        const float32x4x4_t w_ = ecogear_rt_ld4q(&(W));                                       \
+        (A).val[0] = vmlaq_lane_f32((A).val[0], w_.val[0], X, L);                             \
+        (A).val[1] = vmlaq_lane_f32((A).val[1], w_.val[1], X, L);                             \
+        (A).val[2] = vmlaq_lane_f32((A).val[2], w_.val[2], X, L);                             \
+        (A).val[3] = vmlaq_lane_f32((A).val[3], w_.val[3], X, L);                             \
+    } while (0)
+
+/* Four inputs x[0..3] (one quad) into the block's 16 (A) or 32 (A, B) accumulators. */
+#define ECOGEAR_MLA_X4(A, B, W, XQ, wide)                                                     \
+    do {                                                                                      \
+        const float32x2_t xl_ = vget_low_f32(XQ), xh_ = vget_high_f32(XQ);                    \
+        ECOGEAR_MLA16(A, W, xl_, 0);                                                          \
+        if (wide) ECOGEAR_MLA16(B, W, xl_, 0);                                                \
+        ECOGEAR_MLA16(A, W, xl_, 1);                                                          \
+        if (wide) ECOGEAR_MLA16(B, W, xl_, 1);                                                \
+        ECOGEAR_MLA16(A, W, xh_, 0);                                                          \
+        if (wide) ECOGEAR_MLA16(B, W, xh_, 0);                                                \
+        ECOGEAR_MLA16(A, W, xh_, 1);                                                          \
+        if (wide) ECOGEAR_MLA16(B, W, xh_, 1);                                                \
+    } while (0)
+
+/* A (and B if wide) += the block's weights times x[0..n); W advanced. Eight inputs per
+ * iteration, then four, then one. `wide` is a literal, so the branches fold away. */
+#define ECOGEAR_ACCUMULATE(A, B, W, x, n, wide)                                               \
+    do {                                                                                      \
+        int32_t i_ = 0;                                                                       \
+        for (; i_ + 8 <= (n); i_ += 8) {                                                      \
+            const float32x4_t x0_ = vld1q_f32((x) + i_), x1_ = vld1q_f32((x) + i_ + 4);       \
+            ECOGEAR_MLA_X4(A, B, W, x0_, wide);                                               \
+            ECOGEAR_MLA_X4(A, B, W, x1_, wide);                                               \
+        }                                                                                     \
+        if (i_ + 4 <= (n)) {                                                                  \
+            const float32x4_t x0_ = vld1q_f32((x) + i_);                                      \
+            ECOGEAR_MLA_X4(A, B, W, x0_, wide);                                               \
+            i_ += 4;                                                                          \
+        }                                                                                     \
+        for (; i_ < (n); ++i_) {                                                              \
+            const float32x2_t xd_ = vld1_dup_f32((x) + i_);                                   \
+            ECOGEAR_MLA16(A, W, xd_, 0);                                                      \
+            if (wide) ECOGEAR_MLA16(B, W, xd_, 0);                                            \
+        }                                                                                     \
+    } while (0)
+
+/* y = b + W [xa; xb] for one block of 32 outputs, the accumulators in registers. */
+ECOGEAR_HOT_INLINE void ecogear_rt_block32(const float **w, const float *b, const float *xa,
+                                      int32_t na, const float *xb, int32_t nb, float *y)
+{
+    const float *wp = *w;
+    float32x4x4_t lo = ecogear_rt_ld4q(&b), hi = ecogear_rt_ld4q(&b);
+    ECOGEAR_ACCUMULATE(lo, hi, wp, xa, na, 1);
+    ECOGEAR_ACCUMULATE(lo, hi, wp, xb, nb, 1);
+    *w = wp;
+    vst1q_f32(y, lo.val[0]);
+    vst1q_f32(y + 4, lo.val[1]);
+    vst1q_f32(y + 8, lo.val[2]);
+    vst1q_f32(y + 12, lo.val[3]);
+    vst1q_f32(y + 16, hi.val[0]);
+    vst1q_f32(y + 20, hi.val[1]);
+    vst1q_f32(y + 24, hi.val[2]);
+    vst1q_f32(y + 28, hi.val[3]);
+}
+
+/* The same for a last block of 16 outputs. */
+ECOGEAR_HOT_INLINE void ecogear_rt_block16(const float **w, const float *b, const float *xa,
+                                      int32_t na, const float *xb, int32_t nb, float *y)
+{
+    const float *wp = *w;
+    float32x4x4_t lo = ecogear_rt_ld4q(&b);
+    ECOGEAR_ACCUMULATE(lo, lo, wp, xa, na, 0);
+    ECOGEAR_ACCUMULATE(lo, lo, wp, xb, nb, 0);
+    *w = wp;
+    vst1q_f32(y, lo.val[0]);
+    vst1q_f32(y + 4, lo.val[1]);
+    vst1q_f32(y + 8, lo.val[2]);
+    vst1q_f32(y + 12, lo.val[3]);
+}
+#elif ECOGEAR_USE_SSE2
+/* A += W[0..3] * XS for the block's 8 (wide) or 4 quads; mul then add, as the scalar path. */
+#define ECOGEAR_SSE_MLA(A, W, XS) (A) = _mm_add_ps((A), _mm_mul_ps(_mm_loadu_ps(W), (XS)))
+#define ECOGEAR_SSE_SEGMENT(x, n, wide)                                                       \
+    do {                                                                                      \
+        int32_t i_;                                                                           \
+        for (i_ = 0; i_ < (n); ++i_) {                                                        \
+            const __m128 xs_ = _mm_set1_ps((x)[i_]);                                          \
+            ECOGEAR_SSE_MLA(a0, wp, xs_);                                                     \
+            ECOGEAR_SSE_MLA(a1, wp + 4, xs_);                                                 \
+            ECOGEAR_SSE_MLA(a2, wp + 8, xs_);                                                 \
+            ECOGEAR_SSE_MLA(a3, wp + 12, xs_);                                                \
+            if (wide) {                                                                       \
+                ECOGEAR_SSE_MLA(a4, wp + 16, xs_);                                            \
+                ECOGEAR_SSE_MLA(a5, wp + 20, xs_);                                            \
+                ECOGEAR_SSE_MLA(a6, wp + 24, xs_);                                            \
+                ECOGEAR_SSE_MLA(a7, wp + 28, xs_);                                            \
+            }                                                                                 \
+            wp += (wide) ? 32 : 16;                                                           \
+        }                                                                                     \
+    } while (0)
+
+/* y = b + W [xa; xb] for one block of 32 (wide) or 16 outputs, accumulators in registers;
+ * *w is advanced past the block. */
+ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, const float *xa,
+                                             int32_t na, const float *xb, int32_t nb,
+                                             float *y, int wide)
+{
+    const float *wp = *w;
+    __m128 a0 = _mm_loadu_ps(b), a1 = _mm_loadu_ps(b + 4), a2 = _mm_loadu_ps(b + 8);
+    __m128 a3 = _mm_loadu_ps(b + 12), a4 = a0, a5 = a0, a6 = a0, a7 = a0;
+    if (wide) {
+        a4 = _mm_loadu_ps(b + 16);
+        a5 = _mm_loadu_ps(b + 20);
+        a6 = _mm_loadu_ps(b + 24);
+        a7 = _mm_loadu_ps(b + 28);
     }
-    for (; j < n_out4; j += 4) {
-        const float *wj = w + (j * n_in);
-        float32x4_t a = vld1q_f32(b + j);
-        for (i = 0; i < n_in; ++i) {
-            a = vfmaq_f32(a, vld1q_f32(wj + 4 * i), vdupq_n_f32(x[i]));
-        }
-        if (act == 1) {
-            a = ecogear_rt_tanhq(a);
-        } else if (act == 2) {
-            a = vmaxq_f32(a, vdupq_n_f32(0.0f));
-        }
-        vst1q_f32(y + j, a);
+    ECOGEAR_SSE_SEGMENT(xa, na, wide);
+    ECOGEAR_SSE_SEGMENT(xb, nb, wide);
+    *w = wp;
+    _mm_storeu_ps(y, a0);
+    _mm_storeu_ps(y + 4, a1);
+    _mm_storeu_ps(y + 8, a2);
+    _mm_storeu_ps(y + 12, a3);
+    if (wide) {
+        _mm_storeu_ps(y + 16, a4);
+        _mm_storeu_ps(y + 20, a5);
+        _mm_storeu_ps(y + 24, a6);
+        _mm_storeu_ps(y + 28, a7);
+    }
+}
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 1)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 0)
+#else
+/* y[0..bw) = acc + W x for one block segment, input-major weights. */
+#define ECOGEAR_ACCUMULATE_SCALAR(acc, wi, x, n, bw)                                          \
+    do {                                                                                      \
+        int32_t i_, r_;                                                                       \
+        for (i_ = 0; i_ < (n); ++i_, (wi) += (bw)) {                                          \
+            const float x_ = (x)[i_];                                                         \
+            for (r_ = 0; r_ < (bw); ++r_) {                                                   \
+                (acc)[r_] = (wi)[r_] * x_ + (acc)[r_];                                        \
+            }                                                                                 \
+        }                                                                                     \
+    } while (0)
+
+/* y = b + W [xa; xb] for one block of bw outputs; *w is advanced past the block. */
+ECOGEAR_HOT_INLINE void ecogear_rt_block(const float **w, const float *b, const float *xa,
+                                    int32_t na, const float *xb, int32_t nb, float *y,
+                                    int32_t bw)
+{
+    const float *wi = *w;
+    float acc[32];
+    int32_t r;
+    for (r = 0; r < bw; ++r) {
+        acc[r] = b[r];
+    }
+    ECOGEAR_ACCUMULATE_SCALAR(acc, wi, xa, na, bw);
+    ECOGEAR_ACCUMULATE_SCALAR(acc, wi, xb, nb, bw);
+    *w = wi;
+    for (r = 0; r < bw; ++r) {
+        y[r] = acc[r];
+    }
+}
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block(w, b, xa, na, xb, nb, y, 32)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block(w, b, xa, na, xb, nb, y, 16)
+#endif
+
+/* y = b + W [xa; xb] for a blocked layer whose input is two segments (layer 1: speeds and
+ * accelerations, so they need no copy); n_out16 = outputs rounded up to 16. */
+ECOGEAR_HOT_INLINE void ecogear_rt_dense2(const float *w, const float *b, const float *xa,
+                                     int32_t na, const float *xb, int32_t nb, float *y,
+                                     int32_t n_out16)
+{
+    int32_t o;
+    for (o = 0; o + 32 <= n_out16; o += 32) {
+        ecogear_rt_block32(&w, b + o, xa, na, xb, nb, y + o);
+    }
+    if (o < n_out16) {
+        ecogear_rt_block16(&w, b + o, xa, na, xb, nb, y + o);
+    }
+}
+
+/* y = b + W x for a blocked layer; n_out16 = outputs rounded up to 16 (b and y that long). */
+ECOGEAR_HOT_INLINE void ecogear_rt_dense(const float *w, const float *b, const float *x, float *y,
+                                    int32_t n_out16, int32_t n_in)
+{
+    ecogear_rt_dense2(w, b, x, n_in, x, 0, y, n_out16);
+}
+
+/* y = tanh(y) in place, n a multiple of 16. */
+static inline void ecogear_rt_tanh_inplace(float *y, int32_t n)
+{
+    int32_t i;
+#if ECOGEAR_USE_NEON
+    const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
+    /* One quad per iteration: with more, GCC interleaves them and spills. */
+    for (i = 0; i < n; i += 4) {
+        vst1q_f32(y + i, ecogear_rt_tanhq_with(vld1q_f32(y + i), &k));
+    }
+#elif ECOGEAR_USE_SSE2
+    for (i = 0; i < n; i += 4) {
+        _mm_storeu_ps(y + i, ecogear_rt_tanh_sse(_mm_loadu_ps(y + i)));
     }
 #else
-    for (j = 0; j < n_out4; j += 4) {
-        const float *wj = w + (j * n_in);
-        int32_t r;
-        for (r = 0; r < 4; ++r) {
-            float a = b[j + r];
-            for (i = 0; i < n_in; ++i) {
-                a = wj[4 * i + r] * x[i] + a;
-            }
-            if (act == 1) {
-                a = ecogear_rt_tanhf(a);
-            } else if (act == 2) {
-                a = a > 0.0f ? a : 0.0f;
-            }
-            y[j + r] = a;
-        }
+    for (i = 0; i < n; ++i) {
+        y[i] = ecogear_rt_tanhf(y[i]);
     }
 #endif
 }
 
-/* Dot product of one row-major weight row with x, plus bias (output layer rows). */
-static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, float bias)
+/* y = max(y, 0) in place. */
+static inline void ecogear_rt_relu_inplace(float *y, int32_t n)
+{
+    int32_t i;
+    for (i = 0; i < n; ++i) {
+        y[i] = y[i] < 0.0f ? 0.0f : y[i];
+    }
+}
+
+/* z[0] = b0 + r0 . x and z[1] = b1 + r1 . x, sharing the loads of x; the NEON path takes 16
+ * at a time and finishes the rest in scalar. */
+static inline void ecogear_rt_dot2(const float *r0, const float *r1, const float *x, int32_t n,
+                                   float b0, float b1, float z[2])
 {
     int32_t i = 0;
-    float s;
+    float s0 = 0.0f, s1 = 0.0f;
 #if ECOGEAR_USE_NEON
-    const int32_t n4 = n - n % 4;
-    float32x4_t a = vdupq_n_f32(0.0f);
+    const int32_t n16 = n - n % 16;
+    const float *p0 = r0, *p1 = r1, *px = x;
+    float32x4_t a0 = vdupq_n_f32(0.0f), a1 = vdupq_n_f32(0.0f);
     float32x2_t h;
-    for (; i < n4; i += 4) {
-        a = vfmaq_f32(a, vld1q_f32(row + i), vld1q_f32(x + i));
+    for (i = 0; i < n16; i += 16) {
+        const float32x4x4_t v = ecogear_rt_ld4q(&px);
+        const float32x4x4_t w0 = ecogear_rt_ld4q(&p0);
+        const float32x4x4_t w1 = ecogear_rt_ld4q(&p1);
+        a0 = vfmaq_f32(a0, w0.val[0], v.val[0]);
+        a1 = vfmaq_f32(a1, w1.val[0], v.val[0]);
+        a0 = vfmaq_f32(a0, w0.val[1], v.val[1]);
+        a1 = vfmaq_f32(a1, w1.val[1], v.val[1]);
+        a0 = vfmaq_f32(a0, w0.val[2], v.val[2]);
+        a1 = vfmaq_f32(a1, w1.val[2], v.val[2]);
+        a0 = vfmaq_f32(a0, w0.val[3], v.val[3]);
+        a1 = vfmaq_f32(a1, w1.val[3], v.val[3]);
     }
-    h = vadd_f32(vget_low_f32(a), vget_high_f32(a));
-    s = vget_lane_f32(vpadd_f32(h, h), 0);
-#else
-    s = 0.0f;
+    /* lanes: (a0 lo + a0 hi) and (a1 lo + a1 hi), then one pairwise add gives both sums */
+    h = vpadd_f32(vadd_f32(vget_low_f32(a0), vget_high_f32(a0)),
+                  vadd_f32(vget_low_f32(a1), vget_high_f32(a1)));
+    s0 = vget_lane_f32(h, 0);
+    s1 = vget_lane_f32(h, 1);
+    i = n16;
+#elif ECOGEAR_USE_SSE2
+    const int32_t n4 = n - n % 4;
+    __m128 a0 = _mm_setzero_ps(), a1 = _mm_setzero_ps(), lo, hi;
+    for (i = 0; i < n4; i += 4) {
+        const __m128 v = _mm_loadu_ps(x + i);
+        a0 = _mm_add_ps(a0, _mm_mul_ps(_mm_loadu_ps(r0 + i), v));
+        a1 = _mm_add_ps(a1, _mm_mul_ps(_mm_loadu_ps(r1 + i), v));
+    }
+    /* lo = (a0_0 + a0_2, a0_1 + a0_3, a1_0 + a1_2, a1_1 + a1_3) */
+    lo = _mm_add_ps(_mm_movelh_ps(a0, a1), _mm_movehl_ps(a1, a0));
+    hi = _mm_add_ps(lo, _mm_shuffle_ps(lo, lo, _MM_SHUFFLE(2, 3, 0, 1)));
+    s0 = _mm_cvtss_f32(hi);
+    s1 = _mm_cvtss_f32(_mm_shuffle_ps(hi, hi, _MM_SHUFFLE(2, 2, 2, 2)));
+    i = n4;
 #endif
     for (; i < n; ++i) {
-        s = row[i] * x[i] + s;
+        s0 = r0[i] * x[i] + s0;
+        s1 = r1[i] * x[i] + s1;
     }
-    return s + bias;
+    z[0] = s0 + b0;
+    z[1] = s1 + b1;
+}
+
+/* b + row . x, for an odd row out. */
+static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, float bias)
+{
+    float z[2];
+    ecogear_rt_dot2(row, row, x, n, bias, bias, z);
+    return z[0];
+}
+
+/* Input guard: 1 if every speed[k] lies in [0, top] and every accel[k] in [-amax, amax];
+ * NaN fails. NEON compares the bit patterns as integers: GCC 12 lowers NEON float compares
+ * to scalar VFP code without -ffast-math. For non-negative floats the order of the bits is
+ * the order of the values and NaNs sort above +Inf; -0.0 (0x80000000) counts as 0. */
+static inline int ecogear_rt_inputs_ok(const float *speed, const float *accel, int32_t n,
+                                       float top, float amax)
+{
+    int32_t k = 0;
+    int ok = 1;
+#if ECOGEAR_USE_NEON
+    union {
+        float f;
+        uint32_t u;
+    } t, a;
+    uint32x4_t m = vdupq_n_u32(0xffffffffu), vt, va, neg0, abs_mask;
+    uint32x2_t r;
+    t.f = top;
+    a.f = amax;
+    vt = vdupq_n_u32(t.u);
+    va = vdupq_n_u32(a.u);
+    neg0 = vdupq_n_u32(0x80000000u);
+    abs_mask = vdupq_n_u32(0x7fffffffu);
+    for (; k + 4 <= n; k += 4) {
+        const uint32x4_t s = vreinterpretq_u32_f32(vld1q_f32(speed + k));
+        const uint32x4_t c = vreinterpretq_u32_f32(vld1q_f32(accel + k));
+        m = vandq_u32(m, vorrq_u32(vcleq_u32(s, vt), vceqq_u32(s, neg0)));
+        m = vandq_u32(m, vcleq_u32(vandq_u32(c, abs_mask), va));
+    }
+    r = vpmin_u32(vget_low_u32(m), vget_high_u32(m));
+    ok = vget_lane_u32(vpmin_u32(r, r), 0) != 0u;
+#endif
+    for (; k < n; ++k) {
+        ok &= (speed[k] >= 0.0f) & (speed[k] <= top) & (accel[k] >= -amax) & (accel[k] <= amax);
+    }
+    return ok;
 }
 
 #endif /* ECOGEAR_KERNELS_H */

@@ -142,7 +142,46 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
 
 
 def bench_main(argv: Sequence[str] | None = None) -> int:
-    return _not_yet("ecogear-bench")
+    p = argparse.ArgumentParser(
+        prog="ecogear-bench",
+        description="Per-call cost of the generated C (host timing, ARM instruction count), "
+                    "ctypes, ONNX Runtime, PyTorch, the DP and Bonmin, in one run.")
+    p.add_argument("--model", metavar="DIR", required=True, help="folder from ecogear-train")
+    p.add_argument("--work", metavar="DIR",
+                   help="where the host and ARM builds go (default: a temporary folder)")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--markdown", metavar="PATH", help="write the table as Markdown")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        import tempfile
+
+        from .atomic import write_json, write_text
+        from .bench.run import run_bench
+        from .bench.table import format_bench
+
+        model = Path(args.model)
+        if not (model / "manifest.json").is_file():
+            raise EcogearError(f"--model: {model}/manifest.json not found")
+        if args.work and Path(args.work).exists() and not Path(args.work).is_dir():
+            raise EcogearError(f"--work: {args.work} exists and is not a folder")
+
+        def log(msg: str) -> None:
+            print(f"== {msg}", flush=True)
+
+        if args.work:
+            res = run_bench(model, Path(args.work), log)
+        else:
+            with tempfile.TemporaryDirectory(prefix="ecogear-bench.") as tmp:
+                res = run_bench(model, Path(tmp), log)
+        print(format_bench(res))
+        if args.json:
+            write_json(args.json, res)
+        if args.markdown:
+            write_text(args.markdown, format_bench(res, markdown=True))
+        return 0
+
+    return _run("ecogear-bench", body)
 
 
 def demo_main(argv: Sequence[str] | None = None) -> int:

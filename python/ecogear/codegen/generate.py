@@ -33,7 +33,7 @@ from ..nn.model import GearNet
 from ..problem import CycleProblem
 from ..resources import runtime_dir, templates_dir
 from ..vehicle import Vehicle
-from .ir import ACT, GraphIR, blocked, pad4, read_graph
+from .ir import GraphIR, blocked, pad, padded, read_graph
 
 TOL_LOGIT = 1e-5
 TOL_MARGIN = 1e-5
@@ -80,6 +80,14 @@ def _sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, 
     return np.array(speeds, np.float32), np.array(accels, np.float32)
 
 
+def bench_windows(problems: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The benchmark's windows (float32 speed, accel, (BENCH_WINDOWS, N)) and current gears
+    (window w starts in gear w % G, as the C benchmark does); ecogear-bench gives the other
+    methods the same ones."""
+    sp, ac = _sample_windows(problems, BENCH_WINDOWS, 2)
+    return sp, ac, np.arange(len(sp)) % problems[0].vehicle.num_gears
+
+
 def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_dir: Path,
              command: str) -> dict:
     n, g = ir.horizon, ir.num_gears
@@ -94,24 +102,23 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
     hidden = []
     for i, layer in enumerate(ir.layers[:-1]):
         w = layer.weight
-        out4 = -(-w.shape[0] // 4) * 4
-        entry: dict[str, Any] = {"n_out": w.shape[0], "out4": out4, "act": layer.activation,
-                                 "act_code": ACT[layer.activation]}
+        entry: dict[str, Any] = {"n_out": w.shape[0], "n_pad": padded(w.shape[0]),
+                                 "act": layer.activation}
         if i == 0:
             cols = w[:, : 2 * n]
-            gear_bias = [pad4(layer.bias + w[:, 2 * n + k]) for k in range(g)]
+            gear_bias = [pad(layer.bias + w[:, 2 * n + k]) for k in range(g)]
             entry["gear_bias_text"] = [", ".join(lit(v) for v in row) for row in gear_bias]
         else:
             cols = w
-            if w.shape[1] != hidden[-1]["out4"]:  # previous layer padded: zero input columns
-                cols = np.concatenate([w, np.zeros((w.shape[0], hidden[-1]["out4"] - w.shape[1]),
+            if w.shape[1] != hidden[-1]["n_pad"]:  # previous layer padded: zero input columns
+                cols = np.concatenate([w, np.zeros((w.shape[0], hidden[-1]["n_pad"] - w.shape[1]),
                                                    np.float32)], axis=1)
-            entry["b_text"] = lits(pad4(layer.bias))
+            entry["b_text"] = lits(pad(layer.bias))
         bw = blocked(cols)
         entry.update(n_in=cols.shape[1], w_size=bw.size, w_text=lits(bw))
         hidden.append(entry)
     last = ir.layers[-1]
-    last_in = hidden[-1]["out4"]
+    last_in = hidden[-1]["n_pad"]
     w_out = np.zeros((n * g, last_in), np.float32)
     w_out[:, : last.weight.shape[1]] = last.weight
     v, mot, pr = cfg.vehicle, cfg.motor, cfg.problem
@@ -119,7 +126,7 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "version": __version__, "weights_hash": manifest["weights_sha256"],
         "config_hash": manifest["config_sha256"], "command": command,
         "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
-        "dt": dlit(pr.dt_s), "hidden": hidden, "last_in": last_in, "n_in1": 2 * n,
+        "dt": dlit(pr.dt_s), "hidden": hidden, "last_in": last_in,
         "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
         "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
         "b_out_text": lits(last.bias),
@@ -157,13 +164,12 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int) -> d
             "expect_status": 0 if chosen == int(np.argmax(z[i, 0])) else 2,
             "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z[i].ravel()),
         })
-    bs, ba = _sample_windows(problems, BENCH_WINDOWS, 2)
+    bs, ba, _ = bench_windows(problems)
     return {
         "cases": cases,
         "nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
         "windows": [{"speed": ", ".join(lit(v) for v in bs[k]),
                      "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))],
-        "window_gears": ", ".join(str(k % g) for k in range(len(bs))),
         # the first ECE-15 elementary cycle (195 s)
         "ecu_trace": ", ".join(lit(v) for v in problems[0].cycle.speed_mps[:196]),
     }
@@ -175,6 +181,7 @@ FILES = {
     "selftest.c.j2": "{p}_selftest.c", "bench.c.j2": "{p}_bench.c",
     "ecu_task.c.j2": "{p}_ecu_task.c", "CMakeLists.txt.j2": "CMakeLists.txt",
     "arm-cortex-a15.cmake.j2": "cmake/arm-cortex-a15.cmake",
+    "count_instructions.cmake.j2": "cmake/count_instructions.cmake",
 }
 
 

@@ -1,6 +1,6 @@
 """ONNX graph -> a small IR of dense layers, checked to be a supported MLP, then specialised
 for the controller: the one-hot gear input folded into per-gear layer-1 biases, weights put
-in the blocked layout the C kernels read, the output layer kept row-major."""
+in the blocked layout the C kernels read (ecogear_kernels.h), the output layer kept row-major."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ from onnx import numpy_helper
 from ..errors import EcogearError
 
 SUPPORTED = {"Gemm", "MatMul", "Add", "Tanh", "Relu", "Reshape", "Mul", "Softmax"}
-ACT = {"none": 0, "tanh": 1, "relu": 2}
 
 
 @dataclass(frozen=True)
@@ -114,16 +113,27 @@ def read_graph(model: onnx.ModelProto, where: str) -> GraphIR:
     return GraphIR(layers, horizon, gears, k, num_inputs)
 
 
+PAD = 16  # outputs are padded to this; the kernels' blocks are 32 wide, the last maybe 16
+BLOCK = 32
+
+
+def padded(n: int) -> int:
+    return -(-n // PAD) * PAD
+
+
 def blocked(w: np.ndarray) -> np.ndarray:
-    """(out, in) -> blocked layout of ecogear_kernels.h, out padded to a multiple of 4."""
+    """(out, in) -> the blocked layout of ecogear_kernels.h, out padded to a multiple of 16:
+    blocks of 32 outputs (the last 16 wide if need be), each stored input-major."""
     out, n_in = w.shape
-    out4 = -(-out // 4) * 4
-    p = np.zeros((out4, n_in), np.float32)
+    p = np.zeros((padded(out), n_in), np.float32)
     p[:out] = w
-    return p.reshape(out4 // 4, 4, n_in).transpose(0, 2, 1).reshape(-1)
+    parts = []
+    for o in range(0, len(p), BLOCK):
+        parts.append(p[o: o + BLOCK].T.reshape(-1))
+    return np.concatenate(parts)
 
 
-def pad4(v: np.ndarray) -> np.ndarray:
-    out = np.zeros(-(-len(v) // 4) * 4, np.float32)
+def pad(v: np.ndarray) -> np.ndarray:
+    out = np.zeros(padded(len(v)), np.float32)
     out[: len(v)] = v
     return out

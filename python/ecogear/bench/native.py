@@ -1,0 +1,170 @@
+"""Measurements of the generated C itself: the host benchmark executable (wall time, warm
+and cold), x86 instructions per call under callgrind, and on the ARM build executed guest
+instructions per call under qemu-user, per-window counts, section sizes and stack."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import EcogearError
+
+QEMU = ["qemu-arm", "-cpu", "cortex-a15", "-singlestep", "-d", "exec,nochain"]
+
+
+def _run(cmd: list[str], timeout: float = 600) -> subprocess.CompletedProcess:
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except FileNotFoundError:
+        raise EcogearError(f"{cmd[0]}: not installed (see README set-up)") from None
+    if r.returncode != 0:
+        raise EcogearError(f"{' '.join(cmd)} failed ({r.returncode}): "
+                           f"{(r.stderr or r.stdout).strip()[-300:]}")
+    return r
+
+
+def host_timing(bench_exe: Path) -> dict:
+    """The generated benchmark's JSON line (warm and cold ns per call, CPU, compiler, flags)."""
+    r = _run([str(bench_exe)])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def callgrind_per_call(bench_exe: Path, calls: tuple[int, int] = (1000, 2000)) -> float:
+    """x86 instructions per call: callgrind's Ir total for two call counts, differenced."""
+    totals = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in calls:
+            r = _run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out",
+                      str(bench_exe), str(n), "--count-only"])
+            m = re.search(r"Collected : (\d+)", r.stderr)
+            if not m:
+                raise EcogearError(f"callgrind printed no instruction total for {bench_exe}")
+            totals.append(int(m.group(1)))
+    return (totals[1] - totals[0]) / (calls[1] - calls[0])
+
+
+def _count_trace_lines(path: Path) -> int:
+    n = 0
+    with open(path, "rb") as f:
+        for line in f:
+            n += line.startswith(b"Trace")
+    return n
+
+
+def qemu_per_call(bench_exe: Path, calls: tuple[int, int] = (64, 320)) -> float:
+    """Executed guest instructions per call of the whole benchmark program (the routine plus
+    the benchmark loop's few instructions), by differencing two call counts."""
+    counts = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in calls:
+            log = Path(tmp) / "exec.log"
+            _run(QEMU + ["-D", str(log), str(bench_exe), str(n), "--count-only"])
+            counts.append(_count_trace_lines(log))
+    return (counts[1] - counts[0]) / (calls[1] - calls[0])
+
+
+def _symbols(nm: str, path: Path) -> list[tuple[int, int, str]]:
+    out = _run([nm, "-S", "--defined-only", str(path)]).stdout
+    syms = []
+    for line in out.splitlines():
+        p = line.split()
+        if len(p) == 4 and p[2] in "tTW":
+            syms.append((int(p[0], 16), int(p[1], 16), p[3]))
+    return syms
+
+
+def controller_text_range(bench_exe: Path, lib: Path, prefix: str) -> tuple[int, int, int]:
+    """(start, end, entry of PREFIX_step) of the controller's code in the static benchmark."""
+    own = {s[2] for s in _symbols("arm-linux-gnueabihf-nm", lib)}
+    placed = [s for s in _symbols("arm-linux-gnueabihf-nm", bench_exe) if s[2] in own]
+    entry = [s[0] for s in placed if s[2] == f"{prefix}_step"]
+    if not placed or not entry:
+        raise EcogearError(f"{bench_exe}: no {prefix}_step symbol")
+    # Thumb code: symbol values may carry the low bit; qemu logs even PCs.
+    return (min(s[0] for s in placed) & ~1, max(s[0] + s[1] for s in placed), entry[0] & ~1)
+
+
+def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int) -> np.ndarray:
+    """Instructions executed inside the controller for each of `calls` consecutive calls
+    (window i % W): the exec log is filtered to the controller's code and split at each
+    entry of PREFIX_step. Streams the log through a FIFO, so nothing large touches disk."""
+    lo, hi, entry = controller_text_range(bench_exe, lib, prefix)
+    marker = f"/{entry:08x}/".encode()
+    per_call: list[int] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        fifo = Path(tmp) / "exec.fifo"
+        os.mkfifo(fifo)
+        proc = subprocess.Popen(QEMU + ["-dfilter", f"0x{lo:x}..0x{hi - 1:x}", "-D", str(fifo),
+                                        str(bench_exe), str(calls), "--count-only"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        n = -1
+        with open(fifo, "rb") as f:
+            for line in f:
+                if not line.startswith(b"Trace"):
+                    continue
+                if marker in line:
+                    if n >= 0:
+                        per_call.append(n)
+                    n = 0
+                n += 1
+        if n > 0:
+            per_call.append(n)
+        if proc.wait() != 0:
+            raise EcogearError(f"qemu-arm {bench_exe} failed: {proc.stderr.read().decode()}")
+    if len(per_call) != calls:
+        raise EcogearError(f"{bench_exe}: expected {calls} calls in the exec log, "
+                           f"found {len(per_call)}")
+    return np.array(per_call)
+
+
+def arm_sections(lib: Path) -> dict[str, int]:
+    """Bytes per section kind summed over the static library's objects."""
+    out = _run(["arm-linux-gnueabihf-size", "-A", str(lib)]).stdout
+    sizes = {"text": 0, "rodata": 0, "data": 0, "bss": 0}
+    for line in out.splitlines():
+        p = line.split()
+        if len(p) >= 2 and p[1].isdigit():
+            kind = p[0].lstrip(".").split(".")[0]
+            if kind in sizes:
+                sizes[kind] += int(p[1])
+    return sizes
+
+
+def max_stack(build_dir: Path, prefix: str) -> dict:
+    """Worst-case stack of PREFIX_step: the deepest path through GCC's call graph with frame
+    sizes (-fcallgraph-info=su, the .ci file of the controller's object). Refuses dynamic
+    frames and calls out of the object (their stack would be unknown)."""
+    cis = list(build_dir.rglob(f"{prefix}_controller.c.ci"))
+    if not cis:
+        raise EcogearError(f"{build_dir}: no {prefix}_controller.c.ci (GCC -fcallgraph-info)")
+    text = cis[0].read_text()
+    frames: dict[str, int] = {}
+    for title, label in re.findall(r'node: \{ title: "([^"]+)" label: "([^"]+)"', text):
+        m = re.search(r"\\n(\d+) bytes \((\w+)\)", label)
+        if m is None:
+            raise EcogearError(f"{cis[0]}: {title} has no stack figure (calls out of the object)")
+        if m.group(2) != "static":
+            raise EcogearError(f"{cis[0]}: {title} has a {m.group(2)} frame")
+        frames[title] = int(m.group(1))
+    calls: dict[str, list[str]] = {}
+    for src, dst in re.findall(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', text):
+        calls.setdefault(src, []).append(dst)
+
+    def depth(fn: str, seen: tuple[str, ...]) -> int:
+        if fn in seen:
+            raise EcogearError(f"{cis[0]}: recursion through {fn}")
+        if fn not in frames:
+            raise EcogearError(f"{cis[0]}: {seen[-1]} calls {fn}, outside the controller")
+        return frames[fn] + max((depth(c, seen + (fn,)) for c in calls.get(fn, [])), default=0)
+
+    step = f"{prefix}_step"
+    if step not in frames:
+        raise EcogearError(f"{cis[0]}: no {step}")
+    return {"step_path_bytes": depth(step, ()),
+            "frames": {k.rsplit(":", 1)[-1]: v for k, v in frames.items()}}

@@ -1,0 +1,109 @@
+"""One benchmark run: generate and build the controller for the host and the ARM target,
+then measure every method on this machine and the same windows (see ecogear.bench.native
+and ecogear.bench.methods)."""
+
+from __future__ import annotations
+
+import platform
+import shlex
+from collections.abc import Callable
+from pathlib import Path
+
+import casadi
+import numpy as np
+
+from ..codegen.generate import bench_windows, generate
+from ..config import config_from_dict
+from ..cycles import BUNDLED, load_cycle
+from ..nn.artifacts import read_manifest
+from ..problem import CycleProblem, costs_from
+from ..vehicle import Vehicle
+from . import methods, native
+
+# arXiv 2402.18076, Table 2: NN on the MicroAutoBox III (Cortex-A15); Bonmin on a desktop CPU.
+PAPER = {
+    "nn_microautobox_ms": {"mean": 0.045, "max": 0.053},
+    "bonmin_desktop_ms": {"mean": 229.0, "max": 2315.0},
+}
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
+              counts: dict[str, int] | None = None) -> dict:
+    n = {"ctypes": 20000, "onnxruntime": 5000, "pytorch": 3000, "dp_python": 1000,
+         "bonmin": 60, **(counts or {})}
+    manifest = read_manifest(model_dir)
+    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config")
+    prefix = cfg.codegen.prefix
+    vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
+                for c in BUNDLED]
+    speed, accel, gears = bench_windows(problems)
+
+    builds = {}
+    for target in ("host", "arm"):
+        log(f"generate + build {target}")
+        out = work / f"c_{target}"
+        generate(model_dir, out, target, None, True,
+                 shlex.join(["ecogear-bench", "--model", str(model_dir)]))
+        builds[target] = out / "build"
+    host, arm = builds["host"], builds["arm"]
+
+    res: dict = {"machine": {"cpu": _cpu(), "platform": platform.platform(),
+                             "python": platform.python_version(), "casadi": casadi.__version__,
+                             "cores": __import__("os").cpu_count()},
+                 "windows": int(len(speed)), "methods": {}}
+    m = res["methods"]
+    log("c_host: generated benchmark (warm, cold) and callgrind")
+    t = native.host_timing(host / f"{prefix}_bench")
+    m["c_host"] = {"ns_per_call": t["ns_per_call"], "cold_ns_per_call": t["cold_ns_per_call"],
+                   "batch": t["batch"], "batches": t["batches"], "cold_calls": t["cold_calls"],
+                   "compiler": f"gcc {t['compiler']}", "flags": t["flags"],
+                   "x86_instructions_per_call": native.callgrind_per_call(
+                       host / f"{prefix}_bench")}
+    res["machine"]["cpu_seen_by_c"] = t["cpu"]
+
+    log("c_arm: instructions per call under qemu-arm -cpu cortex-a15, sizes, stack")
+    lib = arm / f"lib{prefix}_controller.a"
+    per_window = native.qemu_per_window(arm / f"{prefix}_bench", lib, prefix, len(speed))
+    sections = native.arm_sections(lib)
+    stack = native.max_stack(arm, prefix)
+    m["c_arm"] = {
+        "instructions_per_call": native.qemu_per_call(arm / f"{prefix}_bench"),
+        "controller_instructions_per_call": {
+            "min": int(per_window.min()), "median": float(np.median(per_window)),
+            "max": int(per_window.max()), "windows": int(len(per_window))},
+        "sections_bytes": sections,
+        "text_rodata_bytes": sections["text"] + sections["rodata"],
+        "data_bss_bytes": sections["data"] + sections["bss"],
+        "max_stack_bytes": stack["step_path_bytes"], "stack_frames": stack["frames"],
+        "compiler": "arm-linux-gnueabihf-gcc, -O2 -mcpu=cortex-a15 -mfpu=neon-vfpv4 "
+                    "-mfloat-abi=hard"}
+
+    x = methods.features(model_dir, speed, accel, gears)
+    log(f"ctypes ({n['ctypes']} calls)")
+    m["ctypes"] = methods.bench_ctypes(host / f"lib{prefix}_controller.so", speed, accel, gears,
+                                       n["ctypes"])
+    log(f"onnxruntime ({n['onnxruntime']} calls)")
+    m["onnxruntime"] = methods.bench_onnxruntime(model_dir, x, n["onnxruntime"])
+    log(f"pytorch ({n['pytorch']} calls)")
+    m["pytorch"] = methods.bench_pytorch(model_dir, x, n["pytorch"])
+    log(f"dp_python ({n['dp_python']} windows)")
+    m["dp_python"] = methods.bench_dp(vehicle, costs, speed, accel, gears, n["dp_python"])
+    log(f"bonmin ({n['bonmin']} windows)")
+    m["bonmin"] = methods.bench_bonmin(vehicle, costs, speed, accel, gears, n["bonmin"])
+
+    base = m["c_host"]["ns_per_call"]["median"]
+    res["ratio_to_c_host_median"] = {k: v["ns_per_call"]["median"] / base
+                                     for k, v in m.items() if "ns_per_call" in v}
+    res["paper"] = PAPER
+    return res

@@ -1,0 +1,64 @@
+"""The benchmark table: our figures beside the paper's, each method's ratio to c_host."""
+
+from __future__ import annotations
+
+ROWS = [
+    ("c_host", "generated C, host benchmark (warm)", None),
+    ("ctypes", "generated C through ctypes", None),
+    ("onnxruntime", "ONNX Runtime, batch 1, 1 thread", None),
+    ("pytorch", "PyTorch eager, batch 1, no grad", None),
+    ("dp_python", "MPC window by DP (NumPy)", None),
+    ("bonmin", "MPC window by CasADi + Bonmin", "bonmin_desktop_ms"),
+]
+
+
+def _t(ns: float) -> str:
+    if ns < 1e4:
+        return f"{ns:,.0f} ns"
+    if ns < 1e7:
+        return f"{ns / 1e3:,.1f} µs"
+    return f"{ns / 1e6:,.1f} ms"
+
+
+def format_bench(res: dict, markdown: bool = False) -> str:
+    m, ratio, paper = res["methods"], res["ratio_to_c_host_median"], res["paper"]
+    head = ["method", "median", "p99", "max", "× c_host", "paper (mean / worst)"]
+    rows = []
+    for key, desc, pkey in ROWS:
+        s = m[key]["ns_per_call"]
+        p = paper.get(pkey) if pkey else None
+        rows.append([f"{key}: {desc}", _t(s["median"]), _t(s["p99"]), _t(s["max"]),
+                     f"{ratio[key]:,.1f}",
+                     f"{p['mean']:g} / {p['max']:g} ms" if p else ""])
+    cold = m["c_host"]["cold_ns_per_call"]
+    rows.insert(1, ["c_host cold cache (16 MiB evicted before each call)", _t(cold["median"]),
+                    _t(cold["p99"]), _t(cold["max"]), f"{cold['median'] / m['c_host']['ns_per_call']['median']:,.1f}",
+                    ""])
+    a = m["c_arm"]
+    nn = paper["nn_microautobox_ms"]
+    cw = a["controller_instructions_per_call"]
+    rows.append([f"c_arm: Cortex-A15 under qemu, instructions per call",
+                 f"{a['instructions_per_call']:,.0f}", "", "", "",
+                 f"{nn['mean']:g} / {nn['max']:g} ms on the target"])
+    lines = []
+    if markdown:
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+    else:
+        widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+        lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)))
+        lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    lines.append("")
+    lines.append(
+        f"c_arm: {a['instructions_per_call']:,.0f} executed instructions per call of the "
+        f"benchmark program (two call counts differenced); inside the controller "
+        f"{cw['min']:,}-{cw['max']:,} (median {cw['median']:,.0f}) over the "
+        f"{cw['windows']} windows; .text+.rodata {a['text_rodata_bytes']:,} B, .data+.bss "
+        f"{a['data_bss_bytes']:,} B, stack {a['max_stack_bytes']:,} B.")
+    lines.append(
+        f"c_host: {m['c_host']['x86_instructions_per_call']:,.0f} x86-64 instructions per call "
+        f"(callgrind); {m['c_host']['compiler']} {m['c_host']['flags']} on "
+        f"{res['machine']['cpu']}; {res['windows']} windows from NEDC, WLTC 3b and UDDS; "
+        f"bonmin on {m['bonmin']['windows']} of them.")
+    return "\n".join(lines) + "\n"
