@@ -245,3 +245,82 @@ def test_failed_build_leaves_out_as_it_was(model, tmp_path):
                 "--out", str(out / "mine.txt"))
     assert r.returncode == 2 and "not a folder" in r.stderr
     assert (out / "mine.txt").read_text() == "precious"
+
+
+CONSUMER_MAIN = """#include <stdio.h>
+#include "ecogear_controller.h"
+int main(void)
+{
+    const float speed[ECOGEAR_HORIZON] = {10.0f, 10.0f, 10.0f, 10.0f, 10.0f, 10.0f, 10.0f, 10.0f};
+    const float accel[ECOGEAR_HORIZON] = {0.0f};
+    int32_t gear = -1;
+    ecogear_status st = ecogear_step(speed, accel, 0, &gear);
+    printf("consumer: status %d gear %d hash %.12s\\n", (int)st, (int)gear, ecogear_model_hash());
+    return st == ECOGEAR_OK || st == ECOGEAR_SHIELDED ? 0 : 1;
+}
+"""
+
+
+def test_cmake_install_exports_a_package_an_ecu_project_finds(arm, tmp_path):
+    """The README's CMake integration: cmake --install, then find_package in a separate
+    project cross-built for the target and run under qemu."""
+    prefix = tmp_path / "inst"
+    subprocess.run(["cmake", "--install", str(arm / "build"), "--prefix", str(prefix)],
+                   check=True, capture_output=True)
+    assert (prefix / "include" / "ecogear_controller.h").is_file()
+    assert list(prefix.rglob("ecogear_controllerConfig.cmake"))
+    ecu = tmp_path / "ecu"
+    ecu.mkdir()
+    (ecu / "main.c").write_text(CONSUMER_MAIN)
+    (ecu / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.16)\nproject(ecu C)\n"
+        "find_package(ecogear_controller REQUIRED)\n"
+        "add_executable(ecu main.c)\n"
+        "target_link_libraries(ecu PRIVATE ecogear::ecogear_controller)\n"
+        "target_link_options(ecu PRIVATE -static)\n")
+    toolchain = arm / "cmake" / "arm-cortex-a15.cmake"
+    subprocess.run(["cmake", "-S", str(ecu), "-B", str(ecu / "build"),
+                    f"-DCMAKE_TOOLCHAIN_FILE={toolchain}", f"-DCMAKE_PREFIX_PATH={prefix}"],
+                   check=True, capture_output=True)
+    subprocess.run(["cmake", "--build", str(ecu / "build")], check=True, capture_output=True)
+    r = subprocess.run(QEMU + [str(ecu / "build" / "ecu")], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.startswith("consumer: status"), r.stdout + r.stderr
+
+
+def test_plain_compiler_command_line_from_readme(arm, tmp_path):
+    (tmp_path / "main.c").write_text(CONSUMER_MAIN)
+    exe = tmp_path / "ecu"
+    subprocess.run(["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-mcpu=cortex-a15",
+                    "-mfpu=neon-vfpv4", "-mfloat-abi=hard", f"-I{arm}", f"-I{arm / 'runtime'}",
+                    str(arm / "ecogear_controller.c"), str(arm / "ecogear_weights.c"),
+                    str(tmp_path / "main.c"), "-static", "-o", str(exe)], check=True)
+    r = subprocess.run(QEMU + [str(exe)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("target", ["host", "arm"])
+def test_portable_scalar_path_passes_the_selftest(target, host, arm, tmp_path):
+    """-DECOGEAR_PORTABLE=ON: the scalar kernels (no NEON, no SSE2) on the same golden
+    vectors; on ARM GCC contracts them to VFMA."""
+    src = host if target == "host" else arm
+    cmd = ["cmake", "-S", str(src), "-B", str(tmp_path / "b"), "-DECOGEAR_PORTABLE=ON"]
+    if target == "arm":
+        cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={src / 'cmake' / 'arm-cortex-a15.cmake'}")
+    subprocess.run(cmd, check=True, capture_output=True)
+    subprocess.run(["cmake", "--build", str(tmp_path / "b")], check=True, capture_output=True)
+    exe = [str(tmp_path / "b" / "ecogear_selftest")]
+    r = subprocess.run((QEMU if target == "arm" else []) + exe, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0 and "0 failures" in r.stdout, r.stdout
+
+
+def test_grade_input_model_is_refused(tmp_path):
+    cfg = tmp_path / "grade.toml"
+    cfg.write_text("[training]\nuse_grade = true\nepochs = 1\n")
+    model = tmp_path / "m"
+    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(model), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "o"
+    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out))
+    assert r.returncode == 2 and "grade input are not supported" in r.stderr, r.stderr
+    assert not out.exists()

@@ -1,14 +1,21 @@
-"""Exhaustive check of the runtime tanh against torch.tanh: every non-negative float32 below
-10.0 (1.09e9 inputs; tanh and the approximation are both exactly odd, and from 9.0 on both
-are 1.0f), plus the special values."""
+"""The runtime tanh against the true tanh.
+- x86-64: the scalar path, exhaustively against torch.tanh over every non-negative float32
+  below 10.0 (1.09e9 inputs; both are exactly odd, and from 9.0 on both are 1.0f), plus the
+  special values; the SSE2 path must give bit-identical results on every one of them.
+- ARM: the NEON path under qemu-arm -cpu cortex-a15, on every 17th float32 of [0, 10) and
+  their negatives (1.3e8 inputs, 50 s), against double-precision tanh."""
 
 import ctypes
+import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from ecogear.resources import runtime_dir
+
+SWEEP = Path(__file__).parent / "c" / "tanh_sweep.c"
 
 # Measured maximum absolute error of ecogear_rt_tanhf (scalar path, x86-64, no FMA), recorded
 # in README; the test fails if a change makes it worse.
@@ -17,9 +24,12 @@ MAX_ABS_ERROR = 4.2e-7
 
 def _lib(tmp_path):
     src = tmp_path / "t.c"
-    src.write_text('#include "ecogear_kernels.h"\n'
+    src.write_text('#include <string.h>\n#include "ecogear_kernels.h"\n'
                    "void tanh_array(const float *x, float *y, long n)\n"
-                   "{ long i; for (i = 0; i < n; ++i) y[i] = ecogear_rt_tanhf(x[i]); }\n")
+                   "{ long i; for (i = 0; i < n; ++i) y[i] = ecogear_rt_tanhf(x[i]); }\n"
+                   "/* the vector path (SSE2 on x86-64), n a multiple of 16 */\n"
+                   "void tanh_inplace(float *y, long n)\n"
+                   "{ long i; for (i = 0; i < n; i += 16) ecogear_rt_tanh_inplace(y + i, 16); }\n")
     so = tmp_path / "t.so"
     subprocess.run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", f"-I{runtime_dir()}",
                     str(src), "-o", str(so)], check=True)
@@ -27,6 +37,8 @@ def _lib(tmp_path):
     fp = ctypes.POINTER(ctypes.c_float)
     lib.tanh_array.argtypes = [fp, fp, ctypes.c_long]
     lib.tanh_array.restype = None
+    lib.tanh_inplace.argtypes = [fp, ctypes.c_long]
+    lib.tanh_inplace.restype = None
     return lib, fp
 
 
@@ -36,11 +48,17 @@ def test_tanh_exhaustive_error_bound(tmp_path):
     chunk = 1 << 24
     worst, worst_x = 0.0, 0.0
     y = np.empty(chunk, np.float32)
+    vec = np.empty(chunk, np.float32)
     for start in range(0, end, chunk):
         bits = np.arange(start, min(start + chunk, end), dtype=np.uint32)
         x = bits.view(np.float32)
         out = y[: len(x)]
         lib.tanh_array(x.ctypes.data_as(fp), out.ctypes.data_as(fp), len(x))
+        n16 = -(-len(x) // 16) * 16
+        vec[: len(x)] = x
+        vec[len(x): n16] = 0.0
+        lib.tanh_inplace(vec.ctypes.data_as(fp), n16)
+        assert np.array_equal(vec[: len(x)].view(np.uint32), out.view(np.uint32)), start
         ref = torch.tanh(torch.from_numpy(x)).numpy()
         err = np.abs(out.astype(np.float64) - ref.astype(np.float64))
         i = int(np.argmax(err))
@@ -67,3 +85,20 @@ def test_tanh_special_values(tmp_path):
     ys = np.empty_like(xs)
     lib.tanh_array(xs.ctypes.data_as(fp), ys.ctypes.data_as(fp), len(xs))
     assert np.array_equal(ys, -ys[::-1])
+
+
+def test_neon_tanh_sampled_under_qemu(tmp_path):
+    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
+        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+    exe = tmp_path / "tanh_sweep"
+    subprocess.run(["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
+                    "-mcpu=cortex-a15", "-mfpu=neon-vfpv4", "-mfloat-abi=hard", "-static",
+                    f"-I{runtime_dir()}", str(SWEEP), "-o", str(exe), "-lm"], check=True)
+    r = subprocess.run(["qemu-arm", "-cpu", "cortex-a15", str(exe), "17"], capture_output=True,
+                       text=True, timeout=900, check=True)
+    f = r.stdout.split()
+    stats = dict(zip(f[0::2], f[1::2], strict=False))
+    print(r.stdout.strip())
+    assert int(stats["inputs"]) > 1.2e8
+    assert int(stats["out_of_range"]) == 0 and int(stats["not_odd"]) == 0
+    assert float(stats["max_abs_error"]) <= MAX_ABS_ERROR

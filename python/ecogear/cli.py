@@ -75,11 +75,6 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
     return _run("ecogear-eval", body)
 
 
-def _not_yet(prog: str) -> int:
-    print(f"{prog}: not built yet", file=sys.stderr)
-    return 2
-
-
 def train_main(argv: Sequence[str] | None = None) -> int:
     p = _parser("ecogear-train", "Train the soft-argmax NN optimiser on the MIMPC cost.")
     p.add_argument("--out", metavar="DIR", required=True,
@@ -235,8 +230,15 @@ def demo_main(argv: Sequence[str] | None = None) -> int:
                                "--plot", str(out / "plots")])
         if rc:
             return rc
+        print("== benchmark", flush=True)
+        rc = bench_main(["--model", str(model), "--work", str(out),
+                         "--json", str(out / "bench.json"), "--markdown", str(out / "bench.md")])
+        if rc:
+            return rc
         if args.readme:
             splice_readme(Path(args.readme), (out / "eval.md").read_text(encoding="utf-8"))
+            splice_readme(Path(args.readme), (out / "bench.md").read_text(encoding="utf-8"),
+                          "bench")
         return 0
 
     return _run("ecogear-demo", body)

@@ -82,17 +82,18 @@ def format_markdown(results: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
-BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 
-def splice_readme(readme: Path, table_md: str) -> None:
-    """Replaces the text between the results markers with a freshly generated table."""
+def splice_readme(readme: Path, table_md: str, name: str = "results") -> None:
+    """Replaces the text between the `<!-- name:begin -->` and `<!-- name:end -->` markers
+    with a freshly generated table."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
     text = readme.read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:
-        raise EcogearError(f"{readme}: no {BEGIN} ... {END} markers")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    write_text(readme, f"{head}{BEGIN}\n{table_md.strip()}\n{END}{tail}")
+    if begin not in text or end not in text:
+        raise EcogearError(f"{readme}: no {begin} ... {end} markers")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    write_text(readme, f"{head}{begin}\n{table_md.strip()}\n{end}{tail}")
 
 
 def _save(fig, path: Path) -> None:

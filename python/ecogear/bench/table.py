@@ -31,13 +31,13 @@ def format_bench(res: dict, markdown: bool = False) -> str:
                      f"{ratio[key]:,.1f}",
                      f"{p['mean']:g} / {p['max']:g} ms" if p else ""])
     cold = m["c_host"]["cold_ns_per_call"]
+    cold_ratio = cold["median"] / m["c_host"]["ns_per_call"]["median"]
     rows.insert(1, ["c_host cold cache (16 MiB evicted before each call)", _t(cold["median"]),
-                    _t(cold["p99"]), _t(cold["max"]), f"{cold['median'] / m['c_host']['ns_per_call']['median']:,.1f}",
-                    ""])
+                    _t(cold["p99"]), _t(cold["max"]), f"{cold_ratio:,.1f}", ""])
     a = m["c_arm"]
     nn = paper["nn_microautobox_ms"]
     cw = a["controller_instructions_per_call"]
-    rows.append([f"c_arm: Cortex-A15 under qemu, instructions per call",
+    rows.append(["c_arm: Cortex-A15 under qemu, instructions per call",
                  f"{a['instructions_per_call']:,.0f}", "", "", "",
                  f"{nn['mean']:g} / {nn['max']:g} ms on the target"])
     lines = []

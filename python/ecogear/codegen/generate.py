@@ -237,12 +237,15 @@ def generate(model_dir: Path, out: Path, target: str, prefix: str | None, do_bui
     files, stamp = render(model_dir, prefix, command)
     stamp["target"] = target
     stamp_path = out / ".ecogear-codegen.json"
-    if stamp_path.exists() and not do_build:
-        try:
-            if json.loads(stamp_path.read_text()) == stamp:
-                return {"unchanged": True, **stamp}
-        except (json.JSONDecodeError, OSError):
-            pass
+    try:
+        same = stamp_path.is_file() and json.loads(stamp_path.read_text()) == stamp
+    except (json.JSONDecodeError, OSError):
+        same = False
+    if same:
+        # Unchanged inputs: nothing is rewritten; --build is an incremental CMake build.
+        if do_build:
+            build(out, target)
+        return {"unchanged": True, **stamp}
     parent = out.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))

@@ -1,0 +1,78 @@
+"""ecogear-bench through its CLI on the shared trained model, and the generated projects'
+`bench` CMake targets. Figures are checked for shape and consistency, never for speed."""
+
+import json
+import re
+import subprocess
+
+import pytest
+
+from .conftest import run_cli
+
+METHODS = ("c_host", "c_arm", "ctypes", "onnxruntime", "pytorch", "dp_python", "bonmin")
+
+
+@pytest.fixture(scope="module")
+def bench(trained_model, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bench")
+    r = run_cli("ecogear-bench", "--model", str(trained_model), "--work", str(tmp / "work"),
+                "--json", str(tmp / "bench.json"), "--markdown", str(tmp / "bench.md"))
+    assert r.returncode == 0, r.stderr
+    return tmp, json.loads((tmp / "bench.json").read_text()), r.stdout
+
+
+def test_bench_json_has_every_method(bench):
+    _, res, _ = bench
+    assert set(res["methods"]) == set(METHODS)
+    assert res["windows"] == 255
+    for name, m in res["methods"].items():
+        if name == "c_arm":
+            continue
+        s = m["ns_per_call"]
+        assert 0 < s["min"] <= s["median"] <= s["p99"] <= s["max"], (name, s)
+    host = res["methods"]["c_host"]
+    assert host["cold_ns_per_call"]["median"] > 0 and host["flags"]
+    assert host["x86_instructions_per_call"] > 1000
+    assert res["methods"]["bonmin"]["windows"] == 60
+    assert res["ratio_to_c_host_median"]["c_host"] == 1.0
+    assert res["paper"]["bonmin_desktop_ms"]["mean"] == 229.0
+
+
+def test_arm_counts_agree_and_barely_vary_across_windows(bench):
+    _, res, _ = bench
+    a = res["methods"]["c_arm"]
+    per_window = a["controller_instructions_per_call"]
+    assert per_window["windows"] == 255
+    # the differenced whole-program count adds only the benchmark loop's instructions
+    assert 0 <= a["instructions_per_call"] - per_window["median"] < 60, a
+    # no data-dependent loops: the spread comes from the shield's branches only
+    assert per_window["max"] <= 1.05 * per_window["min"], per_window
+    assert a["text_rodata_bytes"] <= 32 * 1024 and a["data_bss_bytes"] <= 1024
+    assert 0 < a["max_stack_bytes"] <= 1024
+
+
+def test_bench_table_puts_the_paper_beside_ours(bench):
+    tmp, res, out = bench
+    md = (tmp / "bench.md").read_text()
+    assert "229 / 2315 ms" in md and "0.045 / 0.053 ms" in md
+    assert f"{res['methods']['c_arm']['instructions_per_call']:,.0f}" in out
+
+
+def test_cmake_bench_targets(bench):
+    tmp, res, _ = bench
+    arm = subprocess.run(["cmake", "--build", str(tmp / "work" / "c_arm" / "build"), "--target",
+                          "bench"], capture_output=True, text=True, timeout=600)
+    assert arm.returncode == 0, arm.stdout + arm.stderr
+    m = re.search(r"(\d+) executed instructions per call", arm.stdout)
+    assert m, arm.stdout
+    assert abs(int(m.group(1)) - res["methods"]["c_arm"]["instructions_per_call"]) < 30
+    host = subprocess.run(["cmake", "--build", str(tmp / "work" / "c_host" / "build"),
+                           "--target", "bench"], capture_output=True, text=True, timeout=600)
+    assert host.returncode == 0, host.stdout + host.stderr
+    assert '"ns_per_call"' in host.stdout and '"cold_ns_per_call"' in host.stdout
+
+
+def test_bench_cli_errors_are_one_line(tmp_path):
+    r = run_cli("ecogear-bench", "--model", str(tmp_path / "missing"))
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "manifest.json not found" in r.stderr
