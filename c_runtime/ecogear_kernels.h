@@ -224,6 +224,14 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
 #define ECOGEAR_ACCUMULATE(A, B, W, x, n, wide)                                               \
     do {                                                                                      \
         int32_t i_ = 0;                                                                       \
+        for (; i_ + 16 <= (n); i_ += 16) {                                                    \
+            const float32x4_t x0_ = vld1q_f32((x) + i_), x1_ = vld1q_f32((x) + i_ + 4);       \
+            const float32x4_t x2_ = vld1q_f32((x) + i_ + 8), x3_ = vld1q_f32((x) + i_ + 12);  \
+            ECOGEAR_MLA_X4(A, B, W, x0_, wide);                                               \
+            ECOGEAR_MLA_X4(A, B, W, x1_, wide);                                               \
+            ECOGEAR_MLA_X4(A, B, W, x2_, wide);                                               \
+            ECOGEAR_MLA_X4(A, B, W, x3_, wide);                                               \
+        }                                                                                     \
         for (; i_ + 8 <= (n); i_ += 8) {                                                      \
             const float32x4_t x0_ = vld1q_f32((x) + i_), x1_ = vld1q_f32((x) + i_ + 4);       \
             ECOGEAR_MLA_X4(A, B, W, x0_, wide);                                               \

@@ -75,4 +75,4 @@ def test_cmake_bench_targets(bench):
 def test_bench_cli_errors_are_one_line(tmp_path):
     r = run_cli("ecogear-bench", "--model", str(tmp_path / "missing"))
     assert r.returncode == 2
-    assert r.stderr.strip().count("\n") == 0 and "manifest.json not found" in r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "model folder not found" in r.stderr

@@ -14,6 +14,12 @@ from typing import Any
 from .errors import EcogearError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | Path) -> Iterator[Path]:
     """Yields a temporary path in target's folder; renames it onto target on success."""
@@ -30,6 +36,7 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
         os.replace(tmp_path, target)
     except OSError as e:
         raise EcogearError(f"{target}: cannot write: {e.strerror}") from None

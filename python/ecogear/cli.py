@@ -32,6 +32,10 @@ def _run(prog: str, body: Callable[[], int | None]) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # the environment, not a bug: full disk, read-only folder, ...
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"{prog}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
 
 
 def eval_main(argv: Sequence[str] | None = None) -> int:
@@ -80,14 +84,17 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", metavar="DIR", required=True,
                    help="artifact folder: model.pt, model.onnx, manifest.json")
     p.add_argument("--epochs", type=int, help="override training.epochs")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from OUT/checkpoint.pt of an interrupted run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
 
     def body() -> int:
         import dataclasses
+        import signal
 
         from .nn.artifacts import save_artifacts
-        from .nn.train import train
+        from .nn.train import TrainingInterrupted, train
 
         cfg = _config(args)
         if args.epochs is not None:
@@ -98,8 +105,25 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise EcogearError(f"--out: {out} exists and is not a folder")
-        result = train(cfg, show_progress=not args.no_progress)
+        checkpoint = out / "checkpoint.pt"
+        if args.resume and not checkpoint.is_file():
+            raise EcogearError(f"--resume: {checkpoint} not found")
+
+        def on_term(signum: int, frame: object) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, on_term)  # kill: same clean stop as Ctrl-C
+        try:
+            result = train(cfg, show_progress=not args.no_progress, checkpoint=checkpoint,
+                           resume=args.resume)
+        except TrainingInterrupted as e:
+            print(f"ecogear-train: interrupted; {e.epoch} of {cfg.training.epochs} epochs are "
+                  f"in {checkpoint}, continue with --resume", file=sys.stderr)
+            return 130
+        finally:
+            signal.signal(signal.SIGTERM, previous)
         manifest = save_artifacts(out, result.net, cfg, result.metrics)
+        checkpoint.unlink(missing_ok=True)
         m = result.metrics
         print(f"trained {m['epochs']} epochs on {m['windows']} windows in {m['seconds']:.1f} s; "
               f"closed-loop gap to dp on {m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
@@ -154,10 +178,10 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         from .atomic import write_json, write_text
         from .bench.run import run_bench
         from .bench.table import format_bench
+        from .nn.artifacts import read_manifest
 
         model = Path(args.model)
-        if not (model / "manifest.json").is_file():
-            raise EcogearError(f"--model: {model}/manifest.json not found")
+        read_manifest(model)  # a damaged folder fails here, before anything is built
         if args.work and Path(args.work).exists() and not Path(args.work).is_dir():
             raise EcogearError(f"--work: {args.work} exists and is not a folder")
 

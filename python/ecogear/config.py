@@ -171,7 +171,9 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         str: isinstance(value, str),
     }[tp]
     if not ok:
-        raise EcogearError(f"{where}: expected a {_type_name(tp)}, got {value!r}")
+        name = _type_name(tp)
+        article = "an" if name[0] in "aeiou" else "a"
+        raise EcogearError(f"{where}: expected {article} {name}, got {value!r}")
     if tp is float:
         value = float(value)
         if value != value or value in (float("inf"), float("-inf")):
@@ -235,6 +237,11 @@ def _validate(cfg: Config, src: str) -> None:
         raise EcogearError(f"{src}: codegen.prefix: not a C identifier: {cfg.codegen.prefix!r}")
     if cfg.training.validation_cycle == "":
         raise EcogearError(f"{src}: training.validation_cycle: must name a cycle")
+    named = [(f"training.cycles[{i}]", c) for i, c in enumerate(cfg.training.cycles)]
+    for key, name in named + [("training.validation_cycle", cfg.training.validation_cycle)]:
+        if name not in ("nedc", "wltc3b", "udds") and not Path(name).is_file():
+            raise EcogearError(f"{src}: {key}: {name!r} is neither a bundled cycle "
+                               "(nedc, wltc3b, udds) nor an existing CSV file")
 
 
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import shlex
 import shutil
 import subprocess
@@ -248,14 +249,23 @@ def generate(model_dir: Path, out: Path, target: str, prefix: str | None, do_bui
         return {"unchanged": True, **stamp}
     parent = out.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    except OSError as e:
+        raise EcogearError(f"{out}: cannot write: {e.strerror}") from None
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # mkdtemp makes 0700; OUT gets the usual mode
     backup = None
     swapped = False
     try:
-        for rel, text in files.items():
-            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-            (tmp / rel).write_text(text, encoding="utf-8")
-        (tmp / ".ecogear-codegen.json").write_text(json.dumps(stamp), encoding="utf-8")
+        try:
+            for rel, text in files.items():
+                (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                (tmp / rel).write_text(text, encoding="utf-8")
+            (tmp / ".ecogear-codegen.json").write_text(json.dumps(stamp), encoding="utf-8")
+        except OSError as e:
+            raise EcogearError(f"{out}: cannot write the generated files: {e.strerror}") from None
         if out.exists():
             backup = parent / f".{out.name}.old"
             shutil.rmtree(backup, ignore_errors=True)

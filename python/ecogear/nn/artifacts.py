@@ -91,13 +91,24 @@ def load_model(model_dir: str | Path) -> tuple[GearNet, dict]:
 
 
 def load_net(model_dir: str | Path) -> GearNet:
-    """model.pt of a folder whose manifest the caller has already verified."""
-    path = Path(model_dir) / "model.pt"
-    blob = torch.load(path, map_location="cpu", weights_only=True)
-    spec = blob["spec"]
-    spec["hidden"] = tuple(spec["hidden"])
-    net = GearNet(NetSpec(**spec))
-    net.load_state_dict(blob["state_dict"])
+    """model.pt of a folder whose file hashes the caller has verified (read_manifest); the
+    weights must also match the manifest's weights_sha256."""
+    d = Path(model_dir)
+    path = d / "model.pt"
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        spec = dict(blob["spec"])
+        spec["hidden"] = tuple(spec["hidden"])
+        net = GearNet(NetSpec(**spec))
+        net.load_state_dict(blob["state_dict"])
+    except Exception as e:  # noqa: BLE001 - torch raises many types for a damaged file
+        raise EcogearError(f"{path}: not a readable ecogear model "
+                           f"({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+    manifest = json.loads((d / "manifest.json").read_text(encoding="utf-8"))
+    digest = weights_digest(folded_layers(net), net.spec.softargmax_k)
+    if digest != manifest.get("weights_sha256"):
+        raise EcogearError(f"{d / 'manifest.json'}: weights_sha256 does not match the weights "
+                           f"in model.pt ({digest[:12]})")
     return net.eval()
 
 

@@ -3,16 +3,20 @@ DP is only used to measure)."""
 
 from __future__ import annotations
 
+import io
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from ..atomic import atomic_path
 from ..config import Config
 from ..cycles import load_cycle
+from ..errors import EcogearError
 from ..problem import CycleProblem, costs_from
 from ..sim import simulate
 from ..vehicle import Vehicle
@@ -50,7 +54,42 @@ def closed_loop_gap(net: GearNet, problem: CycleProblem, costs, dp_objective: fl
     return 100.0 * (r.objective_j - dp_objective) / dp_objective
 
 
-def train(cfg: Config, show_progress: bool = True) -> TrainResult:
+class TrainingInterrupted(Exception):
+    """Ctrl-C or SIGTERM during training; `epoch` epochs are safe in the checkpoint."""
+
+    def __init__(self, epoch: int, checkpoint: Path | None) -> None:
+        super().__init__(epoch, checkpoint)
+        self.epoch, self.checkpoint = epoch, checkpoint
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    buf = io.BytesIO()  # serialise first: torch.save reports a failed write as RuntimeError
+    torch.save(state, buf)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.getvalue())
+
+
+def _load_checkpoint(path: Path, cfg: Config) -> dict:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        ok = isinstance(state, dict) and {"epoch", "net", "opt", "gen"} <= state.keys()
+    except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
+        raise EcogearError(f"{path}: not a readable checkpoint ({type(e).__name__}); delete "
+                           "it to start over") from None
+    if not ok:
+        raise EcogearError(f"{path}: not an ecogear checkpoint; delete it to start over")
+    if state.get("config_sha256") != cfg.digest():
+        raise EcogearError(f"{path}: written with a different configuration "
+                           f"(config sha256 {str(state.get('config_sha256'))[:12]}, now "
+                           f"{cfg.digest()[:12]}); delete it or drop --resume")
+    return state
+
+
+def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = None,
+          resume: bool = False) -> TrainResult:
+    """Trains from scratch, or with `resume` from `checkpoint` (written atomically after every
+    epoch when given). A resumed run ends with the same weights as an uninterrupted one: the
+    shuffling generator and the optimiser state are part of the checkpoint."""
     from ..controllers import DPController
 
     tc = cfg.training
@@ -79,28 +118,48 @@ def train(cfg: Config, show_progress: bool = True) -> TrainResult:
         dp_obj = simulate(val, DPController(costs), costs).objective_j
         gen = torch.Generator().manual_seed(tc.seed)
         n = len(ws)
-        history = []
-        bar = tqdm(range(tc.epochs), desc="training", disable=not show_progress or None,
-                   dynamic_ncols=True)
+        history: list[float] = []
         gap = float("nan")
-        for epoch in bar:
-            perm = torch.randperm(n, generator=gen)
-            xp, cp, gp = x[perm], c[perm], g0[perm]
-            total = torch.zeros(())
-            for i in range(0, n, tc.batch_size):
-                sl = slice(i, i + tc.batch_size)
-                b = net(xp[sl])
-                loss = (tc.w_cost * relaxed_objective(b, cp[sl], gp[sl], shift)
-                        + tc.w_binary * binary_penalty(b)).mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += loss.detach() * b.shape[0]
-            total = float(total)
-            if epoch % 25 == 24 or epoch == tc.epochs - 1:
-                gap = closed_loop_gap(net, val, costs, dp_obj)
-            history.append(total / n)
-            bar.set_postfix(loss=f"{total / n:.4f}", gap=f"{gap:.3f}%")
+        start, before = 0, 0.0
+        if resume and checkpoint is not None and checkpoint.is_file():
+            state = _load_checkpoint(checkpoint, cfg)
+            net.load_state_dict(state["net"])
+            opt.load_state_dict(state["opt"])
+            gen.set_state(state["gen"])
+            start, history = int(state["epoch"]), list(state["history"])
+            gap, before = float(state["gap"]), float(state["seconds"])
+        bar = tqdm(range(start, tc.epochs), desc="training", disable=not show_progress or None,
+                   dynamic_ncols=True, initial=start, total=tc.epochs)
+        saved = start
+        try:
+            for epoch in bar:
+                perm = torch.randperm(n, generator=gen)
+                xp, cp, gp = x[perm], c[perm], g0[perm]
+                total = torch.zeros(())
+                for i in range(0, n, tc.batch_size):
+                    sl = slice(i, i + tc.batch_size)
+                    b = net(xp[sl])
+                    loss = (tc.w_cost * relaxed_objective(b, cp[sl], gp[sl], shift)
+                            + tc.w_binary * binary_penalty(b)).mean()
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    total += loss.detach() * b.shape[0]
+                total = float(total)
+                if epoch % 25 == 24 or epoch == tc.epochs - 1:
+                    gap = closed_loop_gap(net, val, costs, dp_obj)
+                history.append(total / n)
+                bar.set_postfix(loss=f"{total / n:.4f}", gap=f"{gap:.3f}%")
+                if checkpoint is not None:
+                    _save_checkpoint(checkpoint, {
+                        "epoch": epoch + 1, "net": net.state_dict(), "opt": opt.state_dict(),
+                        "gen": gen.get_state(), "history": history, "gap": gap,
+                        "seconds": before + time.perf_counter() - t0,
+                        "config_sha256": cfg.digest()})
+                    saved = epoch + 1
+        except KeyboardInterrupt:
+            raise TrainingInterrupted(saved if checkpoint is not None else 0,
+                                      checkpoint) from None
         net.eval()
         metrics = {
             "epochs": tc.epochs,
@@ -109,7 +168,8 @@ def train(cfg: Config, show_progress: bool = True) -> TrainResult:
             "loss_history": history[:: max(1, len(history) // 50)],
             "validation_cycle": tc.validation_cycle,
             "validation_gap_pct": gap,  # measured after the last epoch
-            "seconds": time.perf_counter() - t0,
+            "seconds": before + time.perf_counter() - t0,
+            "resumed_from_epoch": start,
         }
         return TrainResult(net, metrics)
     finally:
