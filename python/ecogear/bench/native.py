@@ -90,19 +90,23 @@ def controller_text_range(bench_exe: Path, lib: Path, prefix: str) -> tuple[int,
     return (min(s[0] for s in placed) & ~1, max(s[0] + s[1] for s in placed), entry[0] & ~1)
 
 
-def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int) -> np.ndarray:
-    """Instructions executed inside the controller for each of `calls` consecutive calls
-    (window i % W): the exec log is filtered to the controller's code and split at each
-    entry of PREFIX_step. Streams the log through a FIFO, so nothing large touches disk."""
+def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int,
+                    args: list[str] | None = None, stdin: Path | None = None) -> np.ndarray:
+    """Instructions executed inside the controller for each of `calls` consecutive calls of
+    a static ARM program linking it (by default the benchmark: window i % W): the exec log
+    is filtered to the controller's code and split at each entry of PREFIX_step. Streams the
+    log through a FIFO, so nothing large touches disk."""
     lo, hi, entry = controller_text_range(bench_exe, lib, prefix)
+    args = [str(calls), "--count-only"] if args is None else args
     marker = f"/{entry:08x}/".encode()
     per_call: list[int] = []
     with tempfile.TemporaryDirectory() as tmp:
         fifo = Path(tmp) / "exec.fifo"
         os.mkfifo(fifo)
+        src = open(stdin, "rb") if stdin is not None else subprocess.DEVNULL  # noqa: SIM115
         proc = subprocess.Popen(QEMU + ["-dfilter", f"0x{lo:x}..0x{hi - 1:x}", "-D", str(fifo),
-                                        str(bench_exe), str(calls), "--count-only"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                        str(bench_exe), *args],
+                                stdin=src, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         n = -1
         with open(fifo, "rb") as f:
             for line in f:
@@ -115,6 +119,8 @@ def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int) -> np.n
                 n += 1
         if n > 0:
             per_call.append(n)
+        if stdin is not None:
+            src.close()
         if proc.wait() != 0:
             raise EcogearError(f"qemu-arm {bench_exe} failed: {proc.stderr.read().decode()}")
     if len(per_call) != calls:

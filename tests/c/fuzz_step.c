@@ -1,0 +1,61 @@
+/* libFuzzer harness for a generated controller (prefix ecogear): the input bytes become the
+ * speed and acceleration previews (any float bit patterns: NaN, Inf, denormals, huge) and a
+ * current gear (any int32), and every status must be one of the defined ones with a valid
+ * gear. Built with clang -fsanitize=fuzzer,address,undefined; abort() reports a finding. */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "ecogear_controller.h"
+
+#define N ECOGEAR_HORIZON
+#define G ECOGEAR_NUM_GEARS
+
+static int in_range(const float *s, const float *a)
+{
+    int k;
+    for (k = 0; k < N; ++k) {
+        if (!(s[k] >= 0.0f && s[k] <= ECOGEAR_TOP_SPEED_MPS) ||
+            !(a[k] >= -ECOGEAR_MAX_ACCEL_MPS2 && a[k] <= ECOGEAR_MAX_ACCEL_MPS2)) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    float speed[N], accel[N], scores[N * G];
+    int32_t gear = 0, next = -7;
+    ecogear_status st;
+    int k;
+    if (size < sizeof speed + sizeof accel + sizeof gear) {
+        return 0;
+    }
+    memcpy(speed, data, sizeof speed);
+    memcpy(accel, data + sizeof speed, sizeof accel);
+    memcpy(&gear, data + sizeof speed + sizeof accel, sizeof gear);
+    if (size & 1u) { /* odd sizes: a valid gear, so the network path is exercised too */
+        gear = (int32_t)((uint32_t)gear % G);
+    }
+    st = ecogear_step(speed, accel, gear, &next);
+    if (gear < 0 || gear >= G) {
+        if (st != ECOGEAR_ERR_ARG || next != -7) abort();
+        return 0;
+    }
+    if (!in_range(speed, accel)) {
+        if (st != ECOGEAR_HELD || next != gear) abort();
+    } else if (!((st == ECOGEAR_OK || st == ECOGEAR_SHIELDED) && next >= 0 && next < G)) {
+        abort();
+    }
+    st = ecogear_plan(speed, accel, gear, scores);
+    if (st == ECOGEAR_OK) {
+        for (k = 0; k < N * G; ++k) {
+            if (!isfinite(scores[k])) abort();
+        }
+    } else if (st != ECOGEAR_HELD) {
+        abort();
+    }
+    return 0;
+}

@@ -1,0 +1,42 @@
+/* Reads windows from stdin, one record per line: current gear, then N speeds and N
+ * accelerations as float32 hex bit patterns; prints "status gear" per record. Built for the
+ * host and for ARM, so the two outputs can be compared, and run under qemu with an exec log
+ * to count the instructions of every call. */
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "ecogear_controller.h"
+
+#define N ECOGEAR_HORIZON
+
+static int read_floats(float *out, int n)
+{
+    int k;
+    for (k = 0; k < n; ++k) {
+        unsigned int u;
+        uint32_t b;
+        if (scanf("%x", &u) != 1) {
+            return 0;
+        }
+        b = (uint32_t)u;
+        memcpy(&out[k], &b, sizeof b);
+    }
+    return 1;
+}
+
+int main(void)
+{
+    float speed[N], accel[N];
+    int gear;
+    while (scanf("%d", &gear) == 1) {
+        int32_t next = -1;
+        ecogear_status st;
+        if (!read_floats(speed, N) || !read_floats(accel, N)) {
+            return 2;
+        }
+        st = ecogear_step(speed, accel, (int32_t)gear, &next);
+        printf("%d %d\n", (int)st, (int)next);
+    }
+    return 0;
+}

@@ -1,0 +1,258 @@
+"""Reliability: interrupted training resumes to the same weights; codegen replaces all of OUT
+on changed inputs; the generated C on hostile inputs (hypothesis through ctypes, libFuzzer
+with ASan+UBSan), under sanitizers and valgrind, deterministic on host and ARM, and with an
+instruction count that barely moves over every window of every cycle."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ecogear.bench.native import qemu_per_window
+from ecogear.config import load_config
+from ecogear.cycles import BUNDLED, load_cycle
+from ecogear.harness import CLib
+from ecogear.problem import CycleProblem
+from ecogear.vehicle import Vehicle
+
+from .conftest import run_cli
+
+C_DIR = Path(__file__).parent / "c"
+QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
+ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
+          "-mfloat-abi=hard", "-static"]
+TOP = 230 / 3.6
+
+
+# ---------------------------------------------------------------- training: interrupt, resume
+
+def _train(out: Path, *extra: str) -> subprocess.Popen:
+    code = "import sys; from ecogear.cli import train_main as m; sys.exit(m(sys.argv[1:]))"
+    return subprocess.Popen([sys.executable, "-c", code, "--out", str(out), "--epochs", "40",
+                             "--no-progress", *extra], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _checkpoint_epoch(path: Path) -> int:
+    try:
+        return int(torch.load(path, weights_only=False)["epoch"])
+    except Exception:  # noqa: BLE001 - not there yet
+        return -1
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full") / "m"
+    p = _train(out)
+    assert p.wait(timeout=600) == 0, p.stderr.read()
+    assert not (out / "checkpoint.pt").exists()  # removed once the artifacts are written
+    return json.loads((out / "manifest.json").read_text())["weights_sha256"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_training_resumes_to_the_same_weights(sig, uninterrupted, tmp_path):
+    out = tmp_path / "m"
+    p = _train(out)
+    deadline = time.time() + 300
+    while _checkpoint_epoch(out / "checkpoint.pt") < 5:
+        assert p.poll() is None and time.time() < deadline, "training ended before epoch 5"
+        time.sleep(0.2)
+    p.send_signal(sig)
+    assert p.wait(timeout=120) == 130
+    err = p.stderr.read().strip()
+    assert "interrupted;" in err and "checkpoint.pt, continue with --resume" in err, err
+    assert "\n" not in err
+    assert not (out / "manifest.json").exists()  # no half-finished model
+    done = _checkpoint_epoch(out / "checkpoint.pt")
+    assert 5 <= done < 40
+    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "40", "--no-progress",
+                "--resume")
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["training"]["resumed_from_epoch"] == done
+    assert manifest["weights_sha256"] == uninterrupted
+    assert not (out / "checkpoint.pt").exists()
+
+
+def test_resume_refuses_a_missing_or_foreign_checkpoint(tmp_path):
+    r = run_cli("ecogear-train", "--out", str(tmp_path / "m"), "--resume")
+    assert r.returncode == 2 and "checkpoint.pt not found" in r.stderr
+    out = tmp_path / "m2"
+    p = _train(out)
+    while _checkpoint_epoch(out / "checkpoint.pt") < 1:
+        assert p.poll() is None
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=120) == 130
+    r = run_cli("ecogear-train", "--out", str(out), "--preset", "paper", "--resume")
+    assert r.returncode == 2 and "written with a different configuration" in r.stderr
+    (out / "checkpoint.pt").write_bytes(b"junk")
+    r = run_cli("ecogear-train", "--out", str(out), "--resume")
+    assert r.returncode == 2 and "not a readable checkpoint" in r.stderr
+
+
+def test_codegen_on_changed_inputs_replaces_everything(trained_model, tmp_path):
+    out = tmp_path / "g"
+    assert run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host",
+                   "--out", str(out)).returncode == 0
+    (out / "stale.txt").write_text("from before")
+    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host",
+                "--out", str(out), "--prefix", "other")
+    assert r.returncode == 0 and "written" in r.stdout
+    assert not (out / "stale.txt").exists() and not (out / "ecogear_controller.c").exists()
+    assert (out / "other_controller.c").is_file()
+
+
+# ---------------------------------------------------------------- the C on hostile inputs
+
+@pytest.fixture(scope="module")
+def host(trained_model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rel") / "host"
+    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host",
+                "--out", str(out), "--build")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def arm(trained_model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rel") / "arm"
+    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "arm",
+                "--out", str(out), "--build")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+floats32 = st.floats(width=32, allow_nan=True, allow_infinity=True, allow_subnormal=True)
+plausible = st.floats(min_value=-12.0, max_value=float(np.float32(TOP + 5)), width=32)
+preview = st.lists(st.one_of(floats32, plausible), min_size=8, max_size=8)
+
+
+@settings(max_examples=4000, deadline=None, suppress_health_check=list(HealthCheck))
+@given(speed=preview, accel=preview, gear=st.integers(-3, 4))
+def test_step_on_any_input_through_ctypes(host, speed, accel, gear):
+    lib = CLib(host / "build" / "libecogear_controller.so")
+    s, a = np.array(speed, np.float32), np.array(accel, np.float32)
+    status, nxt = lib.step(s, a, gear)
+    again = lib.step(s, a, gear)
+    assert again == (status, nxt)  # deterministic
+    if gear < 0 or gear > 1:
+        assert (status, nxt) == (-1, -99)
+        return
+    ok = bool(np.all((s >= 0) & (s <= np.float32(TOP)) & (a >= -10) & (a <= 10)))
+    if not ok:
+        assert (status, nxt) == (1, gear)
+    else:
+        assert status in (0, 2) and nxt in (0, 1)
+
+
+def test_libfuzzer_with_asan_and_ubsan_finds_nothing(host, tmp_path):
+    exe = tmp_path / "fuzz_step"
+    subprocess.run(["clang", "-std=c99", "-O1", "-g", "-fsanitize=fuzzer,address,undefined",
+                    "-fno-sanitize-recover=all", f"-I{host}", f"-I{host / 'runtime'}",
+                    str(C_DIR / "fuzz_step.c"), str(host / "ecogear_controller.c"),
+                    str(host / "ecogear_weights.c"), "-o", str(exe)], check=True)
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    seed = np.concatenate([np.full(8, 12.0, np.float32), np.zeros(8, np.float32)]).tobytes()
+    (corpus / "cruise").write_bytes(seed + b"\x01\x00\x00\x00")
+    r = subprocess.run([str(exe), "-max_total_time=30", "-timeout=5", "-print_final_stats=1",
+                        str(corpus)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    runs = int(next(ln.rsplit(":", 1)[1] for ln in r.stderr.splitlines()
+                    if ln.startswith("stat::number_of_executed_units")))
+    print(f"libFuzzer: {runs} inputs in 30 s, no finding")
+    assert runs > 10_000
+
+
+@pytest.mark.parametrize("tool", ["sanitizers", "valgrind"])
+def test_selftest_clean_under_sanitizers_and_valgrind(host, tmp_path, tool):
+    exe = tmp_path / "selftest"
+    src = [str(host / f) for f in ("ecogear_selftest.c", "ecogear_controller.c",
+                                   "ecogear_weights.c")]
+    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-O1", "-g"] \
+        if tool == "sanitizers" else ["-O2", "-g"]
+    subprocess.run(["gcc", "-std=c99", *flags, f"-I{host}", f"-I{host / 'runtime'}", *src,
+                    "-lm", "-o", str(exe)], check=True)
+    cmd = [str(exe)] if tool == "sanitizers" else \
+        ["valgrind", "--error-exitcode=3", "--leak-check=full", "--errors-for-leak-kinds=all",
+         str(exe)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "0 failures" in r.stdout
+    if tool == "valgrind":
+        assert "ERROR SUMMARY: 0 errors" in r.stderr
+
+
+def _all_windows() -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Every window of every bundled cycle, from every current gear."""
+    cfg = load_config()
+    vehicle = Vehicle(cfg)
+    rows = []
+    for name in BUNDLED:
+        p = CycleProblem(load_cycle(name), vehicle, cfg.problem.horizon)
+        for t in range(p.num_steps):
+            w = p.window(t)
+            for g in range(vehicle.num_gears):
+                rows.append((g, w.speed_mps.astype(np.float32), w.accel_mps2.astype(np.float32)))
+    return rows
+
+
+def _records(rows) -> str:
+    def hx(a: np.ndarray) -> str:
+        return " ".join(f"{v:08x}" for v in a.view(np.uint32))
+
+    return "".join(f"{g} {hx(s)} {hx(a)}\n" for g, s, a in rows)
+
+
+@pytest.fixture(scope="module")
+def windows_file(tmp_path_factory):
+    rows = _all_windows()
+    path = tmp_path_factory.mktemp("win") / "windows.txt"
+    path.write_text(_records(rows))
+    return path, len(rows)
+
+
+def _gears_programs(host: Path, arm: Path, tmp: Path) -> tuple[Path, Path]:
+    h, a = tmp / "gears_host", tmp / "gears_arm"
+    subprocess.run(["gcc", "-std=c99", "-O2", f"-I{host}", f"-I{host / 'runtime'}",
+                    str(C_DIR / "gears_all.c"), str(host / "ecogear_controller.c"),
+                    str(host / "ecogear_weights.c"), "-o", str(h)], check=True)
+    subprocess.run(ARM_CC + [f"-I{arm}", str(C_DIR / "gears_all.c"),
+                             str(arm / "build" / "libecogear_controller.a"), "-o", str(a)],
+                   check=True)
+    return h, a
+
+
+def test_same_gear_on_host_and_arm_for_every_window(host, arm, windows_file, tmp_path):
+    path, n = windows_file
+    h, a = _gears_programs(host, arm, tmp_path)
+    with open(path) as f:
+        out_h = subprocess.run([str(h)], stdin=f, capture_output=True, text=True, check=True)
+    with open(path) as f:
+        out_a = subprocess.run(QEMU + [str(a)], stdin=f, capture_output=True, text=True,
+                               check=True, timeout=600)
+    lines_h, lines_a = out_h.stdout.splitlines(), out_a.stdout.splitlines()
+    assert len(lines_h) == n == len(lines_a)
+    differ = [i for i, (x, y) in enumerate(zip(lines_h, lines_a, strict=True)) if x != y]
+    print(f"{n} windows x gears: host and ARM differ on {len(differ)}")
+    assert not differ
+
+
+def test_instruction_count_barely_varies_over_every_window(host, arm, windows_file, tmp_path):
+    path, n = windows_file
+    _, a = _gears_programs(host, arm, tmp_path)
+    counts = qemu_per_window(a, arm / "build" / "libecogear_controller.a", "ecogear", n,
+                             args=[], stdin=path)
+    lo, hi = int(counts.min()), int(counts.max())
+    print(f"instructions per ecogear_step over {n} calls: min {lo}, median "
+          f"{np.median(counts):.0f}, max {hi} ({100 * (hi - lo) / lo:.2f} % spread)")
+    assert hi <= 1.05 * lo
