@@ -43,7 +43,7 @@ def test_file_overrides_preset(tmp_path):
         ("[vehicle]\ngear_ratios = [1.5, 3.4]\n", "vehicle.gear_ratios: must be in descending"),
         ("[vehicle]\ngear_ratios = []\n", "vehicle.gear_ratios: expected a non-empty list"),
         ("[vehicle]\ntransmission_efficiency = 1.2\n", "must be in (0, 1]"),
-        ("[problem]\nhorizon = 8.5\n", "c.toml: problem.horizon: expected a integer"),
+        ("[problem]\nhorizon = 8.5\n", "c.toml: problem.horizon: expected an integer"),
         ("[training]\nuse_grade = 1\n", "c.toml: training.use_grade: expected a boolean"),
         ("[codegen]\nprefix = 'my-ctrl'\n", "codegen.prefix: not a C identifier"),
         ("[vehicle\n", "c.toml: invalid TOML"),

@@ -256,3 +256,30 @@ def test_instruction_count_barely_varies_over_every_window(host, arm, windows_fi
     print(f"instructions per ecogear_step over {n} calls: min {lo}, median "
           f"{np.median(counts):.0f}, max {hi} ({100 * (hi - lo) / lo:.2f} % spread)")
     assert hi <= 1.05 * lo
+
+
+def test_model_with_a_user_motor_map_carries_it(tmp_path):
+    """The model folder keeps its own copy of the motor map, so codegen works from another
+    folder and after the original CSV is gone."""
+    from ecogear.motor import RPM, generate_map
+
+    m = generate_map(load_config().motor, 11, 13)
+    src = tmp_path / "cfg"
+    src.mkdir()
+    (src / "map.csv").write_text("torque_nm,speed_rpm,power_w\n" + "\n".join(
+        f"{t},{w / RPM},{p}" for t, w, p in zip(m.torque_nm, m.speed_rad_s, m.power_w,
+                                                strict=True)))
+    (src / "c.toml").write_text('[motor]\nmap_csv = "map.csv"\n[training]\nepochs = 1\n')
+    model = tmp_path / "model"
+    r = run_cli("ecogear-train", "--config", str(src / "c.toml"), "--out", str(model),
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((model / "manifest.json").read_text())
+    assert manifest["config"]["motor"]["map_csv"] == "motor_map.csv"
+    assert "motor_map.csv" in manifest["files"]
+    (src / "map.csv").unlink()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", "g",
+                cwd=elsewhere)
+    assert r.returncode == 0, r.stderr

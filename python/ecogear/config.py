@@ -223,7 +223,7 @@ def _apply(cfg: Config, raw: dict[str, Any], src: str) -> Config:
     return dataclasses.replace(cfg, **sections)
 
 
-def _validate(cfg: Config, src: str) -> None:
+def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
     if cfg.problem.horizon > 64:
         raise EcogearError(f"{src}: problem.horizon: at most 64 steps, got {cfg.problem.horizon}")
     if len(cfg.vehicle.gear_ratios) > 8:
@@ -238,7 +238,8 @@ def _validate(cfg: Config, src: str) -> None:
     if cfg.training.validation_cycle == "":
         raise EcogearError(f"{src}: training.validation_cycle: must name a cycle")
     named = [(f"training.cycles[{i}]", c) for i, c in enumerate(cfg.training.cycles)]
-    for key, name in named + [("training.validation_cycle", cfg.training.validation_cycle)]:
+    named.append(("training.validation_cycle", cfg.training.validation_cycle))
+    for key, name in named if check_files else []:
         if name not in ("nedc", "wltc3b", "udds") and not Path(name).is_file():
             raise EcogearError(f"{src}: {key}: {name!r} is neither a bundled cycle "
                                "(nedc, wltc3b, udds) nor an existing CSV file")
@@ -269,8 +270,11 @@ def load_config(path: str | Path | None = None, preset: str = "default") -> Conf
     return cfg
 
 
-def config_from_dict(raw: dict[str, Any], where: str) -> Config:
-    """A Config from Config.to_dict() output (e.g. a manifest), validated like a file."""
+def config_from_dict(raw: dict[str, Any], where: str, base_dir: str | Path = ".") -> Config:
+    """A Config from Config.to_dict() output (e.g. a manifest), validated like a file except
+    that the training cycles it names need not exist any more; motor.map_csv is resolved
+    against base_dir."""
     cfg = _apply(Config(), raw, where)
-    _validate(cfg, where)
+    cfg = dataclasses.replace(cfg, base_dir=str(Path(base_dir).resolve()))
+    _validate(cfg, where, check_files=False)
     return cfg

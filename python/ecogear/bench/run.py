@@ -42,7 +42,8 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     n = {"ctypes": 20000, "onnxruntime": 5000, "pytorch": 3000, "dp_python": 1000,
          "bonmin": 60, **(counts or {})}
     manifest = read_manifest(model_dir)
-    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config")
+    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
+                           model_dir)
     prefix = cfg.codegen.prefix
     vehicle, costs = Vehicle(cfg), costs_from(cfg)
     problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)

@@ -188,7 +188,7 @@ FILES = {
 
 def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str, str], dict]:
     model, manifest = load_onnx(model_dir)
-    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config")
+    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config", model_dir)
     if prefix is not None:
         import dataclasses
 

@@ -28,9 +28,20 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+MOTOR_MAP = "motor_map.csv"
+
+
 def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]) -> dict:
     if out.exists() and not out.is_dir():
         raise EcogearError(f"--out: {out} exists and is not a folder")
+    if cfg.motor.map_csv:
+        # The folder carries its own copy of a user motor map, so a later stage (codegen,
+        # bench) rebuilds the same vehicle from anywhere; the stored config points at it.
+        src = Path(cfg.base_dir) / cfg.motor.map_csv
+        with atomic_path(out / MOTOR_MAP) as tmp:
+            tmp.write_bytes(src.read_bytes())
+        cfg = dataclasses.replace(cfg, motor=dataclasses.replace(cfg.motor, map_csv=MOTOR_MAP),
+                                  base_dir=str(out.resolve()))
     buf = io.BytesIO()
     torch.save({"state_dict": net.state_dict(), "spec": dataclasses.asdict(net.spec),
                 "config": cfg.to_dict()}, buf)
@@ -46,7 +57,8 @@ def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]
         "config": cfg.to_dict(),
         "config_sha256": cfg.digest(),
         "weights_sha256": weights_digest(folded_layers(net), spec.softargmax_k),
-        "files": {name: _sha256(out / name) for name in ("model.pt", "model.onnx")},
+        "files": {name: _sha256(out / name) for name in ("model.pt", "model.onnx", MOTOR_MAP)
+                  if name != MOTOR_MAP or cfg.motor.map_csv},
         "onnx_opset": OPSET,
         "network": dataclasses.asdict(spec),
         "input": {"name": "x", "dtype": "float32", "size": spec.num_inputs,
