@@ -76,3 +76,19 @@ def test_bench_cli_errors_are_one_line(tmp_path):
     r = run_cli("ecogear-bench", "--model", str(tmp_path / "missing"))
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "model folder not found" in r.stderr
+
+
+def test_bench_reports_cycles_with_a_user_counter(bench, tmp_path):
+    """ECOGEAR_CYCLES(): on the target a cycle counter; here clock() stands in for it, so
+    the code path is compiled and run."""
+    tmp, _, _ = bench
+    host = tmp / "work" / "c_host"
+    exe = tmp_path / "bench_cycles"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-DECOGEAR_CYCLES()=clock()", f"-I{host}",
+                    f"-I{host / 'runtime'}", str(host / "ecogear_bench.c"),
+                    str(host / "ecogear_controller.c"), str(host / "ecogear_weights.c"),
+                    "-o", str(exe)], check=True)
+    out = json.loads(subprocess.run([str(exe), "--no-cold"], capture_output=True, text=True,
+                                    check=True).stdout)
+    assert set(out["cycles_per_call"]) == {"min", "median", "p99", "max"}
+    assert "cold_ns_per_call" not in out
