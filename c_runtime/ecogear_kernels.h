@@ -225,12 +225,12 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
     do {                                                                                      \
         int32_t i_ = 0;                                                                       \
         for (; i_ + 16 <= (n); i_ += 16) {                                                    \
-            const float32x4_t x0_ = vld1q_f32((x) + i_), x1_ = vld1q_f32((x) + i_ + 4);       \
-            const float32x4_t x2_ = vld1q_f32((x) + i_ + 8), x3_ = vld1q_f32((x) + i_ + 12);  \
-            ECOGEAR_MLA_X4(A, B, W, x0_, wide);                                               \
-            ECOGEAR_MLA_X4(A, B, W, x1_, wide);                                               \
-            ECOGEAR_MLA_X4(A, B, W, x2_, wide);                                               \
-            ECOGEAR_MLA_X4(A, B, W, x3_, wide);                                               \
+            const float *xp_ = (x) + i_;                                                      \
+            const float32x4x4_t xq_ = ecogear_rt_ld4q(&xp_);                                  \
+            ECOGEAR_MLA_X4(A, B, W, xq_.val[0], wide);                                        \
+            ECOGEAR_MLA_X4(A, B, W, xq_.val[1], wide);                                        \
+            ECOGEAR_MLA_X4(A, B, W, xq_.val[2], wide);                                        \
+            ECOGEAR_MLA_X4(A, B, W, xq_.val[3], wide);                                        \
         }                                                                                     \
         for (; i_ + 8 <= (n); i_ += 8) {                                                      \
             const float32x4_t x0_ = vld1q_f32((x) + i_), x1_ = vld1q_f32((x) + i_ + 4);       \
@@ -393,14 +393,21 @@ ECOGEAR_HOT_INLINE void ecogear_rt_dense(const float *w, const float *b, const f
 }
 
 /* y = tanh(y) in place, n a multiple of 16. */
-static inline void ecogear_rt_tanh_inplace(float *y, int32_t n)
+ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
 {
     int32_t i;
 #if ECOGEAR_USE_NEON
     const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
-    /* One quad per iteration: with more, GCC interleaves them and spills. */
-    for (i = 0; i < n; i += 4) {
+    /* Four quads per iteration, one after the other: the empty asm keeps GCC from
+     * interleaving them, which runs out of registers and spills. */
+    for (i = 0; i < n; i += 16) {
         vst1q_f32(y + i, ecogear_rt_tanhq_with(vld1q_f32(y + i), &k));
+        __asm__ volatile("" ::: "memory");
+        vst1q_f32(y + i + 4, ecogear_rt_tanhq_with(vld1q_f32(y + i + 4), &k));
+        __asm__ volatile("" ::: "memory");
+        vst1q_f32(y + i + 8, ecogear_rt_tanhq_with(vld1q_f32(y + i + 8), &k));
+        __asm__ volatile("" ::: "memory");
+        vst1q_f32(y + i + 12, ecogear_rt_tanhq_with(vld1q_f32(y + i + 12), &k));
     }
 #elif ECOGEAR_USE_SSE2
     for (i = 0; i < n; i += 4) {

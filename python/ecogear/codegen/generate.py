@@ -169,6 +169,7 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int) -> d
     return {
         "cases": cases,
         "nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
+        "window_gears": ", ".join(str(k % g) for k in range(len(bs))),
         "windows": [{"speed": ", ".join(lit(v) for v in bs[k]),
                      "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))],
         # the first ECE-15 elementary cycle (195 s)
