@@ -9,7 +9,8 @@ import pytest
 
 from .conftest import run_cli
 
-METHODS = ("c_host", "c_arm", "ctypes", "onnxruntime", "pytorch", "dp_python", "bonmin")
+METHODS = ("c_host", "c_arm", "ctypes", "onnxruntime", "pytorch", "dp_c", "dp_python",
+           "bonmin")
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +93,30 @@ def test_bench_reports_cycles_with_a_user_counter(bench, tmp_path):
                                     check=True).stdout)
     assert set(out["cycles_per_call"]) == {"min", "median", "p99", "max"}
     assert "cold_ns_per_call" not in out
+
+
+def test_dp_in_c_is_the_python_dp(bench, trained_model):
+    """The C DP of the benchmark gives the same first gear as ecogear.solvers.dp on every
+    benchmark window, and the same objective to 1e-9."""
+    from ecogear.codegen.generate import bench_windows
+    from ecogear.config import load_config
+    from ecogear.cycles import BUNDLED, load_cycle
+    from ecogear.problem import CycleProblem, costs_from
+    from ecogear.solvers.dp import solve_dp
+    from ecogear.vehicle import Vehicle
+
+    tmp, res, _ = bench
+    cfg = load_config()
+    vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    problems = [CycleProblem(load_cycle(c), vehicle, 8) for c in BUNDLED]
+    speed, accel, gears = bench_windows(problems)
+    exe = tmp / "work" / "c_host" / "build" / "ecogear_dp_bench"
+    out = subprocess.run([str(exe), "--check"], capture_output=True, text=True, check=True)
+    rows = [line.split() for line in out.stdout.splitlines()]
+    assert len(rows) == len(speed)
+    for i, (g, obj) in enumerate(rows):
+        t = vehicle.step_table(speed[i].astype(float), accel[i].astype(float))
+        seq, ref = solve_dp(t.energy_j, t.allowed, int(gears[i]), costs)
+        assert int(g) == seq[0], i
+        assert abs(float(obj) - ref) <= 1e-9 * max(1.0, abs(ref)), (i, obj, ref)
+    assert res["methods"]["dp_c"]["arm_instructions_per_call"] > 0

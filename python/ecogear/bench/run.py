@@ -90,6 +90,11 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
         "compiler": "arm-linux-gnueabihf-gcc, -O2 -mcpu=cortex-a15 -mfpu=neon-vfpv4 "
                     "-mfloat-abi=hard"}
 
+    log("dp_c: the exact MPC (vehicle table + DP) in C, host timing and ARM count")
+    t = native.host_timing(host / f"{prefix}_dp_bench")
+    m["dp_c"] = {"ns_per_call": t["ns_per_call"], "batch": t["batch"], "batches": t["batches"],
+                 "arm_instructions_per_call": native.qemu_per_call(arm / f"{prefix}_dp_bench")}
+
     x = methods.features(model_dir, speed, accel, gears)
     log(f"ctypes ({n['ctypes']} calls)")
     m["ctypes"] = methods.bench_ctypes(host / f"lib{prefix}_controller.so", speed, accel, gears,

@@ -7,6 +7,7 @@ ROWS = [
     ("ctypes", "generated C through ctypes", None),
     ("onnxruntime", "ONNX Runtime, batch 1, 1 thread", None),
     ("pytorch", "PyTorch eager, batch 1, no grad", None),
+    ("dp_c", "MPC window by DP in C (exact optimum)", None),
     ("dp_python", "MPC window by DP (NumPy)", None),
     ("bonmin", "MPC window by CasADi + Bonmin", "bonmin_desktop_ms"),
 ]
@@ -56,6 +57,9 @@ def format_bench(res: dict, markdown: bool = False) -> str:
         f"{cw['min']:,}-{cw['max']:,} (median {cw['median']:,.0f}) over the "
         f"{cw['windows']} windows; .text+.rodata {a['text_rodata_bytes']:,} B, .data+.bss "
         f"{a['data_bss_bytes']:,} B, stack {a['max_stack_bytes']:,} B.")
+    lines.append(
+        f"dp_c: the exact MPC of a window (vehicle table and DP, double precision) in "
+        f"{m['dp_c']['arm_instructions_per_call']:,.0f} Cortex-A15 instructions per call.")
     lines.append(
         f"c_host: {m['c_host']['x86_instructions_per_call']:,.0f} x86-64 instructions per call "
         f"(callgrind); {m['c_host']['compiler']} {m['c_host']['flags']} on "

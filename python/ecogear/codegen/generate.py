@@ -31,7 +31,7 @@ from ..nn.artifacts import load_net, load_onnx
 from ..nn.controller import shielded_argmax
 from ..nn.features import window_features
 from ..nn.model import GearNet
-from ..problem import CycleProblem
+from ..problem import CycleProblem, costs_from
 from ..resources import runtime_dir, templates_dir
 from ..vehicle import Vehicle
 from .ir import GraphIR, blocked, pad, padded, read_graph
@@ -139,6 +139,11 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "w_max": dlit(vehicle.motor.max_speed), "t_peak": dlit(mot.peak_torque_nm),
         "p_peak": dlit(mot.peak_power_w),
         "ratios": ", ".join(dlit(r) for r in vehicle.ratios),
+        # the exact MPC in C (dp_bench.c.j2): motor polynomial and costs
+        "rho": [", ".join(dlit(x) for x in row) for row in vehicle.motor.poly.rho],
+        "torque_scale": dlit(vehicle.motor.poly.torque_scale),
+        "speed_scale": dlit(vehicle.motor.poly.speed_scale),
+        "shift_cost": dlit(costs_from(cfg).shift_cost_j), "dwell": costs_from(cfg).dwell_steps,
         "tol_logit": format(TOL_LOGIT, "g"), "tol_margin": format(TOL_MARGIN, "g"),
     }
 
@@ -181,6 +186,7 @@ FILES = {
     "controller.h.j2": "{p}_controller.h", "controller.c.j2": "{p}_controller.c",
     "weights.h.j2": "{p}_weights.h", "weights.c.j2": "{p}_weights.c",
     "selftest.c.j2": "{p}_selftest.c", "bench.c.j2": "{p}_bench.c",
+    "dp_bench.c.j2": "{p}_dp_bench.c",
     "ecu_task.c.j2": "{p}_ecu_task.c", "CMakeLists.txt.j2": "CMakeLists.txt",
     "arm-cortex-a15.cmake.j2": "cmake/arm-cortex-a15.cmake",
     "count_instructions.cmake.j2": "cmake/count_instructions.cmake",
