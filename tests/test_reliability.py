@@ -171,6 +171,19 @@ def test_libfuzzer_with_asan_and_ubsan_finds_nothing(host, tmp_path):
                     if ln.startswith("stat::number_of_executed_units")))
     print(f"libFuzzer: {runs} inputs in 30 s, no finding")
     assert runs > 10_000
+    # The same harness as a plain program under valgrind memcheck: the corpus libFuzzer
+    # kept, then random inputs.
+    plain = tmp_path / "fuzz_plain"
+    subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-DECOGEAR_FUZZ_MAIN", f"-I{host}",
+                    f"-I{host / 'runtime'}", str(C_DIR / "fuzz_step.c"),
+                    str(host / "ecogear_controller.c"), str(host / "ecogear_weights.c"), "-lm",
+                    "-o", str(plain)], check=True)
+    files = sorted(str(f) for f in corpus.iterdir())
+    r = subprocess.run(["valgrind", "--error-exitcode=3", "--leak-check=full", str(plain),
+                        *files, "COUNT=20000"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "ERROR SUMMARY: 0 errors" in r.stderr
+    print(r.stdout.strip())
 
 
 @pytest.mark.parametrize("tool", ["sanitizers", "valgrind"])

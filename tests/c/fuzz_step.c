@@ -1,7 +1,9 @@
 /* libFuzzer harness for a generated controller (prefix ecogear): the input bytes become the
  * speed and acceleration previews (any float bit patterns: NaN, Inf, denormals, huge) and a
  * current gear (any int32), and every status must be one of the defined ones with a valid
- * gear. Built with clang -fsanitize=fuzzer,address,undefined; abort() reports a finding. */
+ * gear. Built with clang -fsanitize=fuzzer,address,undefined; abort() reports a finding.
+ * With -DECOGEAR_FUZZ_MAIN it is a plain program instead (for valgrind): it replays the
+ * files named on the command line, then COUNT pseudo-random inputs. */
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -59,3 +61,41 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     }
     return 0;
 }
+
+#ifdef ECOGEAR_FUZZ_MAIN
+#include <stdio.h>
+
+int main(int argc, char **argv)
+{
+    uint8_t buf[4096];
+    uint32_t x = 2463534242u;
+    long count = 0, i;
+    int a;
+    for (a = 1; a < argc; ++a) {
+        if (strncmp(argv[a], "COUNT=", 6) == 0) {
+            count = strtol(argv[a] + 6, 0, 10);
+        } else {
+            FILE *f = fopen(argv[a], "rb");
+            size_t n;
+            if (f == 0) {
+                return 2;
+            }
+            n = fread(buf, 1, sizeof buf, f);
+            fclose(f);
+            (void)LLVMFuzzerTestOneInput(buf, n);
+        }
+    }
+    for (i = 0; i < count; ++i) {
+        size_t k, n = 68u + (size_t)(i & 1);
+        for (k = 0; k < n; ++k) { /* xorshift32 bytes: any float bit pattern */
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            buf[k] = (uint8_t)(x >> 24);
+        }
+        (void)LLVMFuzzerTestOneInput(buf, n);
+    }
+    printf("replayed %d files and %ld random inputs\n", argc - 1, count);
+    return 0;
+}
+#endif
