@@ -429,10 +429,10 @@ static inline void ecogear_rt_relu_inplace(float *y, int32_t n)
     }
 }
 
-/* z[0] = b0 + r0 . x and z[1] = b1 + r1 . x, sharing the loads of x; the NEON path takes 16
+/* z[0] = bias[0] + r0 . x and z[1] = bias[1] + r1 . x, sharing the loads of x; the NEON path takes 16
  * at a time and finishes the rest in scalar. */
 static inline void ecogear_rt_dot2(const float *r0, const float *r1, const float *x, int32_t n,
-                                   float b0, float b1, float z[2])
+                                   const float bias[2], float z[2])
 {
     int32_t i = 0;
     float s0 = 0.0f, s1 = 0.0f;
@@ -479,15 +479,17 @@ static inline void ecogear_rt_dot2(const float *r0, const float *r1, const float
         s0 = r0[i] * x[i] + s0;
         s1 = r1[i] * x[i] + s1;
     }
-    z[0] = s0 + b0;
-    z[1] = s1 + b1;
+    z[0] = s0 + bias[0]; /* read here, after the loop: passed as values they are spilled */
+    z[1] = s1 + bias[1];
 }
 
 /* b + row . x, for an odd row out. */
 static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, float bias)
 {
-    float z[2];
-    ecogear_rt_dot2(row, row, x, n, bias, bias, z);
+    float z[2], b[2];
+    b[0] = bias;
+    b[1] = bias;
+    ecogear_rt_dot2(row, row, x, n, b, z);
     return z[0];
 }
 
