@@ -249,39 +249,31 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
         }                                                                                     \
     } while (0)
 
-/* y = b + W [xa; xb] for one block of 32 outputs, the accumulators in registers. */
-ECOGEAR_HOT_INLINE void ecogear_rt_block32(const float **w, const float *b, const float *xa,
-                                      int32_t na, const float *xb, int32_t nb, float *y)
-{
-    const float *wp = *w;
-    float32x4x4_t lo = ecogear_rt_ld4q(&b), hi = ecogear_rt_ld4q(&b);
-    ECOGEAR_ACCUMULATE(lo, hi, wp, xa, na, 1);
-    ECOGEAR_ACCUMULATE(lo, hi, wp, xb, nb, 1);
-    *w = wp;
-    vst1q_f32(y, lo.val[0]);
-    vst1q_f32(y + 4, lo.val[1]);
-    vst1q_f32(y + 8, lo.val[2]);
-    vst1q_f32(y + 12, lo.val[3]);
-    vst1q_f32(y + 16, hi.val[0]);
-    vst1q_f32(y + 20, hi.val[1]);
-    vst1q_f32(y + 24, hi.val[2]);
-    vst1q_f32(y + 28, hi.val[3]);
-}
-
-/* The same for a last block of 16 outputs. */
-ECOGEAR_HOT_INLINE void ecogear_rt_block16(const float **w, const float *b, const float *xa,
-                                      int32_t na, const float *xb, int32_t nb, float *y)
+/* y = b + W [xa; xb] for one block of 32 (wide) or 16 outputs, the accumulators in
+ * registers; *w is advanced past the block. */
+ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, const float *xa,
+                                              int32_t na, const float *xb, int32_t nb, float *y,
+                                              int wide)
 {
     const float *wp = *w;
     float32x4x4_t lo = ecogear_rt_ld4q(&b);
-    ECOGEAR_ACCUMULATE(lo, lo, wp, xa, na, 0);
-    ECOGEAR_ACCUMULATE(lo, lo, wp, xb, nb, 0);
+    float32x4x4_t hi = wide ? ecogear_rt_ld4q(&b) : lo;
+    ECOGEAR_ACCUMULATE(lo, hi, wp, xa, na, wide);
+    ECOGEAR_ACCUMULATE(lo, hi, wp, xb, nb, wide);
     *w = wp;
     vst1q_f32(y, lo.val[0]);
     vst1q_f32(y + 4, lo.val[1]);
     vst1q_f32(y + 8, lo.val[2]);
     vst1q_f32(y + 12, lo.val[3]);
+    if (wide) {
+        vst1q_f32(y + 16, hi.val[0]);
+        vst1q_f32(y + 20, hi.val[1]);
+        vst1q_f32(y + 24, hi.val[2]);
+        vst1q_f32(y + 28, hi.val[3]);
+    }
 }
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_neon(w, b, xa, na, xb, nb, y, 1)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_neon(w, b, xa, na, xb, nb, y, 0)
 #elif ECOGEAR_USE_SSE2
 /* A += W[0..3] * XS for the block's 8 (wide) or 4 quads; mul then add, as the scalar path. */
 #define ECOGEAR_SSE_MLA(A, W, XS) (A) = _mm_add_ps((A), _mm_mul_ps(_mm_loadu_ps(W), (XS)))
@@ -495,8 +487,9 @@ static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, 
 
 /* Input guard: 1 if every speed[k] lies in [0, top] and every accel[k] in [-amax, amax];
  * NaN fails. NEON compares the bit patterns as integers: GCC 12 lowers NEON float compares
- * to scalar VFP code without -ffast-math. For non-negative floats the order of the bits is
- * the order of the values and NaNs sort above +Inf; -0.0 (0x80000000) counts as 0. */
+ * to scalar VFP code unless unsafe float optimisations are on. For non-negative floats the
+ * order of the bits is the order of the values and NaNs sort above +Inf; -0.0 (0x80000000)
+ * counts as 0. */
 static inline int ecogear_rt_inputs_ok(const float *speed, const float *accel, int32_t n,
                                        float top, float amax)
 {
