@@ -1,3 +1,4 @@
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -42,13 +43,18 @@ def error_from(path: Path, body: str, load) -> str:
     return str(e.value)
 
 
-def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """Runs a console script the way a user does (python -m keeps it on this interpreter)."""
-    prog, *rest = args
+def cli_argv(prog: str, *args: str) -> list[str]:
+    """The command line of a console script on this interpreter (python -c, so it runs the
+    way a user's does, with this checkout's package)."""
     code = f"import sys; from ecogear.cli import {prog.replace('ecogear-', '')}_main as m; " \
            "sys.exit(m(sys.argv[1:]))"
-    return subprocess.run([sys.executable, "-c", code, *rest], capture_output=True, text=True,
-                          cwd=cwd, timeout=1800)
+    return [sys.executable, "-c", code, *args]
+
+
+def run_cli(*args: str, cwd: Path | None = None, **kwargs) -> subprocess.CompletedProcess:
+    """Runs a console script the way a user does; kwargs go to subprocess.run."""
+    return subprocess.run(cli_argv(*args), capture_output=True, text=True, cwd=cwd,
+                          timeout=1800, **kwargs)
 
 
 @pytest.fixture(scope="session")
@@ -58,3 +64,26 @@ def trained_model(tmp_path_factory):
     r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--no-progress")
     assert r.returncode == 0, r.stderr
     return out
+
+
+def _generate(model: Path, tmp_path_factory, target: str) -> Path:
+    out = tmp_path_factory.mktemp("gen") / target
+    r = run_cli("ecogear-codegen", "--model", str(model), "--target", target, "--out", str(out),
+                "--build")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="session")
+def host(trained_model, tmp_path_factory):
+    """The trained model generated and built for the host (read-only for the tests)."""
+    return _generate(trained_model, tmp_path_factory, "host")
+
+
+@pytest.fixture(scope="session")
+def arm(trained_model, tmp_path_factory):
+    """The same for the Cortex-A15; the cross toolchain and qemu must be there (fail, not
+    skip)."""
+    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm", "arm-linux-gnueabihf-nm"):
+        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+    return _generate(trained_model, tmp_path_factory, "arm")

@@ -7,7 +7,6 @@ import json
 import resource
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -142,19 +141,11 @@ def test_damaged_model_folder(case, trained_model, host_out, tmp_path):
     _one_line_error(r, needle)
 
 
-@pytest.fixture(scope="module")
-def _host_gen(trained_model, tmp_path_factory):
-    out = tmp_path_factory.mktemp("cg") / "gen"
-    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host",
-                "--out", str(out))
-    assert r.returncode == 0, r.stderr
-    return out
-
-
 @pytest.fixture()
-def host_out(_host_gen, tmp_path):
+def host_out(host, tmp_path):
+    """A copy of the generated host project, to check a failed run leaves it as it was."""
     out = tmp_path / "gen"
-    shutil.copytree(_host_gen, out)
+    shutil.copytree(host, out)
     return out, _tree_digest(out)
 
 
@@ -183,15 +174,11 @@ def test_output_path_is_a_file(trained_model, tmp_path):
 def _limited(limit_bytes: int, *args: str) -> subprocess.CompletedProcess:
     """A CLI with RLIMIT_FSIZE: writes past the limit fail with EFBIG, as on a full disk
     (Python ignores SIGXFSZ, so the write returns the error)."""
-    prog, *rest = args
-    code = f"import sys; from ecogear.cli import {prog.replace('ecogear-', '')}_main as m; " \
-           "sys.exit(m(sys.argv[1:]))"
 
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
 
-    return subprocess.run([sys.executable, "-c", code, *rest], capture_output=True, text=True,
-                          preexec_fn=limit, timeout=600)
+    return run_cli(*args, preexec_fn=limit)
 
 
 def test_full_disk(trained_model, tmp_path, previous, host_out):

@@ -33,26 +33,6 @@ def model(trained_model):
     return trained_model
 
 
-@pytest.fixture(scope="module")
-def host(model, tmp_path_factory):
-    out = tmp_path_factory.mktemp("gen") / "host"
-    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out),
-                "--build")
-    assert r.returncode == 0, r.stderr
-    return out
-
-
-@pytest.fixture(scope="module")
-def arm(model, tmp_path_factory):
-    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm", "arm-linux-gnueabihf-nm"):
-        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
-    out = tmp_path_factory.mktemp("gen") / "arm"
-    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "arm", "--out", str(out),
-                "--build")
-    assert r.returncode == 0, r.stderr
-    return out
-
-
 def test_generated_files_and_provenance(host, model):
     manifest = json.loads((model / "manifest.json").read_text())
     names = {p.name for p in host.iterdir()}

@@ -6,7 +6,6 @@ instruction count that barely moves over every window of every cycle."""
 import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -23,7 +22,7 @@ from ecogear.harness import CLib
 from ecogear.problem import CycleProblem
 from ecogear.vehicle import Vehicle
 
-from .conftest import run_cli
+from .conftest import cli_argv, run_cli
 
 C_DIR = Path(__file__).parent / "c"
 QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
@@ -35,9 +34,8 @@ TOP = 230 / 3.6
 # ---------------------------------------------------------------- training: interrupt, resume
 
 def _train(out: Path, *extra: str) -> subprocess.Popen:
-    code = "import sys; from ecogear.cli import train_main as m; sys.exit(m(sys.argv[1:]))"
-    return subprocess.Popen([sys.executable, "-c", code, "--out", str(out), "--epochs", "40",
-                             "--no-progress", *extra], stdout=subprocess.PIPE,
+    return subprocess.Popen(cli_argv("ecogear-train", "--out", str(out), "--epochs", "40",
+                                     "--no-progress", *extra), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 
@@ -112,24 +110,6 @@ def test_codegen_on_changed_inputs_replaces_everything(trained_model, tmp_path):
 
 
 # ---------------------------------------------------------------- the C on hostile inputs
-
-@pytest.fixture(scope="module")
-def host(trained_model, tmp_path_factory):
-    out = tmp_path_factory.mktemp("rel") / "host"
-    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host",
-                "--out", str(out), "--build")
-    assert r.returncode == 0, r.stderr
-    return out
-
-
-@pytest.fixture(scope="module")
-def arm(trained_model, tmp_path_factory):
-    out = tmp_path_factory.mktemp("rel") / "arm"
-    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "arm",
-                "--out", str(out), "--build")
-    assert r.returncode == 0, r.stderr
-    return out
-
 
 floats32 = st.floats(width=32, allow_nan=True, allow_infinity=True, allow_subnormal=True)
 plausible = st.floats(min_value=-12.0, max_value=float(np.float32(TOP + 5)), width=32)

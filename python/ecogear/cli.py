@@ -178,10 +178,8 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         from .atomic import write_json, write_text
         from .bench.run import run_bench
         from .bench.table import format_bench
-        from .nn.artifacts import read_manifest
 
         model = Path(args.model)
-        read_manifest(model)  # a damaged folder fails here, before anything is built
         if args.work and Path(args.work).exists() and not Path(args.work).is_dir():
             raise EcogearError(f"--work: {args.work} exists and is not a folder")
 

@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..nn.artifacts import load_net
-from ..nn.features import window_features
+from ..nn.model import GearNet
 from ..problem import Costs
 from ..solvers.bonmin import BonminWindowSolver
 from ..solvers.dp import solve_dp
@@ -62,8 +61,8 @@ def bench_onnxruntime(model_dir: Path, x: np.ndarray, count: int) -> dict:
                   version=ort.__version__, threads=1)
 
 
-def bench_pytorch(model_dir: Path, x: np.ndarray, count: int) -> dict:
-    net = load_net(model_dir).eval()
+def bench_pytorch(net: GearNet, x: np.ndarray, count: int) -> dict:
+    net = net.eval()
     rows = [torch.from_numpy(x[i: i + 1]) for i in range(len(x))]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -98,7 +97,3 @@ def bench_bonmin(vehicle: Vehicle, costs: Costs, speed: np.ndarray, accel: np.nd
 
     return _entry(time_calls(solve, windows, windows, warmup=2), windows=windows)
 
-
-def features(model_dir: Path, speed: np.ndarray, accel: np.ndarray,
-             gears: np.ndarray) -> np.ndarray:
-    return window_features(speed, accel, gears, load_net(model_dir).spec)

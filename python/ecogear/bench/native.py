@@ -4,11 +4,13 @@ instructions per call under qemu-user, per-window counts, section sizes and stac
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -49,23 +51,30 @@ def callgrind_per_call(bench_exe: Path, calls: tuple[int, int] = (1000, 2000)) -
     return (totals[1] - totals[0]) / (calls[1] - calls[0])
 
 
-def _count_trace_lines(path: Path) -> int:
-    n = 0
-    with open(path, "rb") as f:
-        for line in f:
-            n += line.startswith(b"Trace")
-    return n
+def _trace(exe: Path, args: list[str], dfilter: str | None = None,
+           stdin: Path | None = None) -> Iterator[bytes]:
+    """The lines of qemu's single-step exec log, one per executed guest instruction,
+    streamed through a FIFO so nothing large touches disk."""
+    extra = ["-dfilter", dfilter] if dfilter else []
+    with tempfile.TemporaryDirectory() as tmp, \
+            (open(stdin, "rb") if stdin is not None  # noqa: SIM115
+             else contextlib.nullcontext(subprocess.DEVNULL)) as src:
+        fifo = Path(tmp) / "exec.fifo"
+        os.mkfifo(fifo)
+        proc = subprocess.Popen(QEMU + extra + ["-D", str(fifo), str(exe), *args], stdin=src,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        with open(fifo, "rb") as f:
+            for line in f:
+                if line.startswith(b"Trace"):
+                    yield line
+        if proc.wait() != 0:
+            raise EcogearError(f"qemu-arm {exe} failed: {proc.stderr.read().decode()}")
 
 
 def qemu_per_call(bench_exe: Path, calls: tuple[int, int] = (64, 320)) -> float:
     """Executed guest instructions per call of the whole benchmark program (the routine plus
     the benchmark loop's few instructions), by differencing two call counts."""
-    counts = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for n in calls:
-            log = Path(tmp) / "exec.log"
-            _run(QEMU + ["-D", str(log), str(bench_exe), str(n), "--count-only"])
-            counts.append(_count_trace_lines(log))
+    counts = [sum(1 for _ in _trace(bench_exe, [str(n), "--count-only"])) for n in calls]
     return (counts[1] - counts[0]) / (calls[1] - calls[0])
 
 
@@ -94,35 +103,20 @@ def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int,
                     args: list[str] | None = None, stdin: Path | None = None) -> np.ndarray:
     """Instructions executed inside the controller for each of `calls` consecutive calls of
     a static ARM program linking it (by default the benchmark: window i % W): the exec log
-    is filtered to the controller's code and split at each entry of PREFIX_step. Streams the
-    log through a FIFO, so nothing large touches disk."""
+    is filtered to the controller's code and split at each entry of PREFIX_step."""
     lo, hi, entry = controller_text_range(bench_exe, lib, prefix)
     args = [str(calls), "--count-only"] if args is None else args
     marker = f"/{entry:08x}/".encode()
     per_call: list[int] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        fifo = Path(tmp) / "exec.fifo"
-        os.mkfifo(fifo)
-        src = open(stdin, "rb") if stdin is not None else subprocess.DEVNULL  # noqa: SIM115
-        proc = subprocess.Popen(QEMU + ["-dfilter", f"0x{lo:x}..0x{hi - 1:x}", "-D", str(fifo),
-                                        str(bench_exe), *args],
-                                stdin=src, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        n = -1
-        with open(fifo, "rb") as f:
-            for line in f:
-                if not line.startswith(b"Trace"):
-                    continue
-                if marker in line:
-                    if n >= 0:
-                        per_call.append(n)
-                    n = 0
-                n += 1
-        if n > 0:
-            per_call.append(n)
-        if stdin is not None:
-            src.close()
-        if proc.wait() != 0:
-            raise EcogearError(f"qemu-arm {bench_exe} failed: {proc.stderr.read().decode()}")
+    n = -1
+    for line in _trace(bench_exe, args, f"0x{lo:x}..0x{hi - 1:x}", stdin):
+        if marker in line:
+            if n >= 0:
+                per_call.append(n)
+            n = 0
+        n += 1
+    if n > 0:
+        per_call.append(n)
     if len(per_call) != calls:
         raise EcogearError(f"{bench_exe}: expected {calls} calls in the exec log, "
                            f"found {len(per_call)}")

@@ -4,6 +4,7 @@ and ecogear.bench.methods)."""
 
 from __future__ import annotations
 
+import os
 import platform
 import shlex
 from collections.abc import Callable
@@ -15,7 +16,8 @@ import numpy as np
 from ..codegen.generate import bench_windows, generate
 from ..config import config_from_dict
 from ..cycles import BUNDLED, load_cycle
-from ..nn.artifacts import read_manifest
+from ..nn.artifacts import load_net, read_manifest
+from ..nn.features import window_features
 from ..problem import CycleProblem, costs_from
 from ..vehicle import Vehicle
 from . import methods, native
@@ -41,7 +43,7 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
               counts: dict[str, int] | None = None) -> dict:
     n = {"ctypes": 20000, "onnxruntime": 5000, "pytorch": 3000, "dp_python": 1000,
          "bonmin": 60, **(counts or {})}
-    manifest = read_manifest(model_dir)
+    manifest = read_manifest(model_dir)  # a damaged folder fails here, before any build
     cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
                            model_dir)
     prefix = cfg.codegen.prefix
@@ -61,7 +63,7 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
 
     res: dict = {"machine": {"cpu": _cpu(), "platform": platform.platform(),
                              "python": platform.python_version(), "casadi": casadi.__version__,
-                             "cores": __import__("os").cpu_count()},
+                             "cores": os.cpu_count()},
                  "windows": int(len(speed)), "methods": {}}
     m = res["methods"]
     log("c_host: generated benchmark (warm, cold) and callgrind")
@@ -95,14 +97,15 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     m["dp_c"] = {"ns_per_call": t["ns_per_call"], "batch": t["batch"], "batches": t["batches"],
                  "arm_instructions_per_call": native.qemu_per_call(arm / f"{prefix}_dp_bench")}
 
-    x = methods.features(model_dir, speed, accel, gears)
+    net = load_net(model_dir)
+    x = window_features(speed, accel, gears, net.spec)
     log(f"ctypes ({n['ctypes']} calls)")
     m["ctypes"] = methods.bench_ctypes(host / f"lib{prefix}_controller.so", speed, accel, gears,
                                        n["ctypes"])
     log(f"onnxruntime ({n['onnxruntime']} calls)")
     m["onnxruntime"] = methods.bench_onnxruntime(model_dir, x, n["onnxruntime"])
     log(f"pytorch ({n['pytorch']} calls)")
-    m["pytorch"] = methods.bench_pytorch(model_dir, x, n["pytorch"])
+    m["pytorch"] = methods.bench_pytorch(net, x, n["pytorch"])
     log(f"dp_python ({n['dp_python']} windows)")
     m["dp_python"] = methods.bench_dp(vehicle, costs, speed, accel, gears, n["dp_python"])
     log(f"bonmin ({n['bonmin']} windows)")

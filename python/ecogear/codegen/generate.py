@@ -123,6 +123,7 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
     w_out = np.zeros((n * g, last_in), np.float32)
     w_out[:, : last.weight.shape[1]] = last.weight
     v, mot, pr = cfg.vehicle, cfg.motor, cfg.problem
+    costs = costs_from(cfg)
     return {
         "version": __version__, "weights_hash": manifest["weights_sha256"],
         "config_hash": manifest["config_sha256"], "command": command,
@@ -143,7 +144,7 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "rho": [", ".join(dlit(x) for x in row) for row in vehicle.motor.poly.rho],
         "torque_scale": dlit(vehicle.motor.poly.torque_scale),
         "speed_scale": dlit(vehicle.motor.poly.speed_scale),
-        "shift_cost": dlit(costs_from(cfg).shift_cost_j), "dwell": costs_from(cfg).dwell_steps,
+        "shift_cost": dlit(costs.shift_cost_j), "dwell": costs.dwell_steps,
         "tol_logit": format(TOL_LOGIT, "g"), "tol_margin": format(TOL_MARGIN, "g"),
     }
 
