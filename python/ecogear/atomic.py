@@ -14,7 +14,8 @@ from typing import Any
 from .errors import EcogearError
 
 
-def _umask() -> int:
+def umask() -> int:
+    """The process umask (reading it means setting it, so it is set back)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
@@ -36,7 +37,7 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
-        os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
+        os.chmod(tmp_path, 0o666 & ~umask())  # mkstemp makes 0600; give the usual mode
         os.replace(tmp_path, target)
     except OSError as e:
         raise EcogearError(f"{target}: cannot write: {e.strerror}") from None

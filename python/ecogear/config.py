@@ -237,12 +237,15 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
         raise EcogearError(f"{src}: codegen.prefix: not a C identifier: {cfg.codegen.prefix!r}")
     if cfg.training.validation_cycle == "":
         raise EcogearError(f"{src}: training.validation_cycle: must name a cycle")
-    named = [(f"training.cycles[{i}]", c) for i, c in enumerate(cfg.training.cycles)]
-    named.append(("training.validation_cycle", cfg.training.validation_cycle))
-    for key, name in named if check_files else []:
-        if name not in ("nedc", "wltc3b", "udds") and not Path(name).is_file():
-            raise EcogearError(f"{src}: {key}: {name!r} is neither a bundled cycle "
-                               "(nedc, wltc3b, udds) nor an existing CSV file")
+    if check_files:
+        from .cycles import BUNDLED
+
+        named = [(f"training.cycles[{i}]", c) for i, c in enumerate(cfg.training.cycles)]
+        named.append(("training.validation_cycle", cfg.training.validation_cycle))
+        for key, name in named:
+            if name not in BUNDLED and not Path(name).is_file():
+                raise EcogearError(f"{src}: {key}: {name!r} is neither a bundled cycle "
+                                   f"({', '.join(BUNDLED)}) nor an existing CSV file")
 
 
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import shlex
 import shutil
 import subprocess
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 
 from .. import __version__
+from ..atomic import umask
 from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, load_cycle
 from ..errors import EcogearError
@@ -171,11 +171,11 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int) -> d
             "expect_status": 0 if chosen == int(np.argmax(z[i, 0])) else 2,
             "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z[i].ravel()),
         })
-    bs, ba, _ = bench_windows(problems)
+    bs, ba, bg = bench_windows(problems)
     return {
         "cases": cases,
         "nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
-        "window_gears": ", ".join(str(k % g) for k in range(len(bs))),
+        "window_gears": ", ".join(str(k) for k in bg),
         "windows": [{"speed": ", ".join(lit(v) for v in bs[k]),
                      "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))],
         # the first ECE-15 elementary cycle (195 s)
@@ -261,9 +261,7 @@ def generate(model_dir: Path, out: Path, target: str, prefix: str | None, do_bui
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
     except OSError as e:
         raise EcogearError(f"{out}: cannot write: {e.strerror}") from None
-    umask = os.umask(0)
-    os.umask(umask)
-    tmp.chmod(0o777 & ~umask)  # mkdtemp makes 0700; OUT gets the usual mode
+    tmp.chmod(0o777 & ~umask())  # mkdtemp makes 0700; OUT gets the usual mode
     backup = None
     swapped = False
     try:

@@ -51,14 +51,14 @@ def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]
     with atomic_path(out / "model.onnx") as tmp:
         tmp.write_bytes(model.SerializeToString())
     spec = net.spec
+    files = ["model.pt", "model.onnx"] + ([MOTOR_MAP] if cfg.motor.map_csv else [])
     manifest = {
         "format": MANIFEST_FORMAT,
         "ecogear_version": __version__,
         "config": cfg.to_dict(),
         "config_sha256": cfg.digest(),
         "weights_sha256": weights_digest(folded_layers(net), spec.softargmax_k),
-        "files": {name: _sha256(out / name) for name in ("model.pt", "model.onnx", MOTOR_MAP)
-                  if name != MOTOR_MAP or cfg.motor.map_csv},
+        "files": {name: _sha256(out / name) for name in files},
         "onnx_opset": OPSET,
         "network": dataclasses.asdict(spec),
         "input": {"name": "x", "dtype": "float32", "size": spec.num_inputs,

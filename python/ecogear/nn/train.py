@@ -57,9 +57,9 @@ def closed_loop_gap(net: GearNet, problem: CycleProblem, costs, dp_objective: fl
 class TrainingInterrupted(Exception):
     """Ctrl-C or SIGTERM during training; `epoch` epochs are safe in the checkpoint."""
 
-    def __init__(self, epoch: int, checkpoint: Path | None) -> None:
-        super().__init__(epoch, checkpoint)
-        self.epoch, self.checkpoint = epoch, checkpoint
+    def __init__(self, epoch: int) -> None:
+        super().__init__(epoch)
+        self.epoch = epoch
 
 
 def _save_checkpoint(path: Path, state: dict) -> None:
@@ -158,8 +158,7 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
                         "config_sha256": cfg.digest()})
                     saved = epoch + 1
         except KeyboardInterrupt:
-            raise TrainingInterrupted(saved if checkpoint is not None else 0,
-                                      checkpoint) from None
+            raise TrainingInterrupted(saved if checkpoint is not None else 0) from None
         net.eval()
         metrics = {
             "epochs": tc.epochs,
