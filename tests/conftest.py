@@ -87,3 +87,31 @@ def arm(trained_model, tmp_path_factory):
     for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm", "arm-linux-gnueabihf-nm"):
         assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
     return _generate(trained_model, tmp_path_factory, "arm")
+
+
+DECAY_MARGIN = 0.5  # fixed, so the margin code path is exercised whatever tuning would pick
+
+
+@pytest.fixture(scope="session")
+def decay_model(tmp_path_factory):
+    """A short training for the decay preview with a fixed shift margin, through the CLI."""
+    out = tmp_path_factory.mktemp("decay_model")
+    cfg = out.parent / "decay.toml"
+    cfg.write_text("[preview]\nmodel = \"decay\"\n[training]\ntune_shift_margin = false\n"
+                   f"shift_margin = {DECAY_MARGIN}\n")
+    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="session")
+def decay_host(decay_model, tmp_path_factory):
+    return _generate(decay_model, tmp_path_factory, "host")
+
+
+@pytest.fixture(scope="session")
+def decay_arm(decay_model, tmp_path_factory):
+    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
+        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+    return _generate(decay_model, tmp_path_factory, "arm")

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from .config import PRESETS, Config, load_config
+from .config import PRESETS, PREVIEW_MODELS, Config, load_config
 from .errors import EcogearError
 
 
@@ -52,6 +53,9 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--markdown", metavar="PATH", help="write the results table as Markdown")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots into DIR")
+    p.add_argument("--preview", choices=PREVIEW_MODELS,
+                   help="what every controller is told about the next N steps (overrides "
+                        "preview.model of the config; default: the config's, perfect)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
 
@@ -67,7 +71,7 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
             cfg, args.cycle or ["nedc"], args.controller or ["dp", "bonmin", "rule", "rule-tuned"],
             model_dir=args.model, c_lib=args.c_lib,
             plot_dir=Path(args.plot) if args.plot else None,
-            show_progress=not args.no_progress,
+            show_progress=not args.no_progress, preview_model=args.preview,
         )
         print(format_text(res))
         if args.json:
@@ -86,6 +90,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, help="override training.epochs")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUT/checkpoint.pt of an interrupted run")
+    p.add_argument("--preview", choices=PREVIEW_MODELS,
+                   help="train for this preview (overrides preview.model of the config)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
 
@@ -102,6 +108,12 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 raise EcogearError(f"--epochs: must be > 0, got {args.epochs}")
             cfg = dataclasses.replace(
                 cfg, training=dataclasses.replace(cfg.training, epochs=args.epochs))
+        if args.preview is not None:
+            if args.preview == "recorded" and not cfg.preview.recorded_dir:
+                raise EcogearError("--preview recorded: needs preview.recorded_dir in the "
+                                   "config (a folder of CYCLE.csv prediction logs)")
+            cfg = dataclasses.replace(
+                cfg, preview=dataclasses.replace(cfg.preview, model=args.preview))
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise EcogearError(f"--out: {out} exists and is not a folder")
@@ -125,8 +137,10 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         manifest = save_artifacts(out, result.net, cfg, result.metrics)
         checkpoint.unlink(missing_ok=True)
         m = result.metrics
-        print(f"trained {m['epochs']} epochs on {m['windows']} windows in {m['seconds']:.1f} s; "
-              f"closed-loop gap to dp on {m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
+        print(f"trained {m['epochs'] + m['rollout_epochs']} epochs on {m['windows']} windows "
+              f"for the {m['preview']['model']} preview in {m['seconds']:.1f} s; shift margin "
+              f"{m['shift_margin']:g}; closed-loop gap to perfect-preview dp on "
+              f"{m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
         print(f"wrote {out}/model.pt, model.onnx, manifest.json "
               f"(weights {manifest['weights_sha256'][:12]})")
         return 0
@@ -201,6 +215,41 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
     return _run("ecogear-bench", body)
 
 
+STUDY_PREVIEWS = ("hold", "decay", "planner")  # trained by the main job besides perfect
+PREVIEW_FIGURE = "udds_preview.png"  # the planner's windows over UDDS, shown in README
+
+
+def _preview_study(base: list[str], config: str | None, preset: str, out: Path) -> int:
+    """Trains a model for each of STUDY_PREVIEWS, generates and builds the host C of the
+    decay model (its routine predicts the window itself), and runs the study."""
+    from .atomic import write_json, write_text
+    from .evaluate import evaluate
+    from .study import format_study, preview_study
+
+    models = {"perfect": str(out / "model")}
+    for preview in STUDY_PREVIEWS:
+        models[preview] = str(out / f"model_{preview}")
+        print(f"== train for the {preview} preview", flush=True)
+        if train_main(base + ["--out", models[preview], "--preview", preview]):
+            return 2
+    c_dir = out / "c_host_decay"
+    print("== generate+build host for the decay model", flush=True)
+    if codegen_main(["--model", models["decay"], "--target", "host", "--out", str(c_dir),
+                     "--build"]):
+        return 2
+    cfg = load_config(config, preset)
+    cycles = ["nedc", "wltc3b", "udds"]
+    study = preview_study(cfg, models, cycles,
+                          c_libs={"decay": str(c_dir / "build/libecogear_controller.so")})
+    write_json(out / "previews.json", study)
+    write_text(out / "previews.md", format_study(study))
+    print(format_study(study))
+    # The predicted windows of the planner over UDDS, for README.
+    evaluate(cfg, ["udds"], ["rule"], plot_dir=out / "plots_planner", show_progress=False,
+             preview_model="planner")
+    return 0
+
+
 def demo_main(argv: Sequence[str] | None = None) -> int:
     """The main job: everything that exists, end to end on the default configuration."""
     p = _parser("ecogear-demo", "Run the whole pipeline and write a report.")
@@ -257,10 +306,19 @@ def demo_main(argv: Sequence[str] | None = None) -> int:
                          "--json", str(out / "bench.json"), "--markdown", str(out / "bench.md")])
         if rc:
             return rc
+        print("== preview study", flush=True)
+        rc = _preview_study(base, args.config, args.preset, out)
+        if rc:
+            return rc
         if args.readme:
-            splice_readme(Path(args.readme), (out / "eval.md").read_text(encoding="utf-8"))
-            splice_readme(Path(args.readme), (out / "bench.md").read_text(encoding="utf-8"),
-                          "bench")
+            readme = Path(args.readme)
+            splice_readme(readme, (out / "eval.md").read_text(encoding="utf-8"))
+            splice_readme(readme, (out / "bench.md").read_text(encoding="utf-8"), "bench")
+            splice_readme(readme, (out / "previews.md").read_text(encoding="utf-8"),
+                          "previews")
+            figure = readme.parent / "docs" / PREVIEW_FIGURE
+            figure.parent.mkdir(exist_ok=True)
+            shutil.copyfile(out / "plots_planner" / PREVIEW_FIGURE, figure)
         return 0
 
     return _run("ecogear-demo", body)

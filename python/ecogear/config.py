@@ -1,5 +1,5 @@
-"""Typed configuration: one TOML file with sections vehicle, motor, problem, rules, training,
-codegen. Every field has a default (the `default` preset); the `paper` preset switches off
+"""Typed configuration: one TOML file with sections vehicle, motor, problem, preview, rules,
+training, codegen. Every field has a default (the `default` preset); the `paper` preset switches off
 what goes beyond arXiv 2402.18076. Loading validates names, types and ranges and raises
 EcogearError with one line naming the file and field."""
 
@@ -81,6 +81,25 @@ class ProblemConfig:
     min_dwell_s: float = _nonneg(default=0.0)
 
 
+PREVIEW_MODELS = ("perfect", "hold", "const-accel", "decay", "planner", "recorded")
+
+
+@dataclass(frozen=True)
+class PreviewConfig:
+    """What the controller is told about the next N steps (see ecogear.preview)."""
+
+    model: str = "perfect"
+    # decay: the last step's acceleration is multiplied by this per second of look-ahead.
+    decay_per_s: float = _unit(default=0.6)
+    # planner: standard deviation of the speed error at the end of the horizon (grows
+    # linearly with look-ahead), its correlation time along the route, and the seed.
+    planner_error_mps: float = _nonneg(default=2.0)
+    planner_correlation_s: float = _pos(default=10.0)
+    planner_seed: int = 0
+    # recorded: a folder with one CSV of logged predictions per cycle, CYCLE.csv.
+    recorded_dir: str = ""
+
+
 @dataclass(frozen=True)
 class RulesConfig:
     """Shift schedule in motor-speed fractions of the speed limit, so it works for any gear
@@ -107,6 +126,23 @@ class TrainingConfig:
     w_binary: float = _nonneg(default=0.2)
     use_grade: bool = False
     augment: bool = True
+    # Anti-chatter: the current gear's logit gets this bonus before the argmax (hysteresis
+    # in logit units). With tune_shift_margin it is grid-searched in closed loop on the
+    # training cycles after training, and shift_margin is ignored.
+    tune_shift_margin: bool = True
+    # Every this many epochs from a third of the way on, the net is scored in closed loop on
+    # the training cycles and the best snapshot is the one kept (0: keep the last).
+    select_every: int = _nonneg(default=10)
+    # planner preview: train on this many error realisations of each cycle (none of them
+    # the one evaluation uses); other previews are deterministic and use one.
+    preview_realisations: int = _pos(default=1)
+    # Closed-loop sequence training after the window epochs (nn/rollout.py): this many
+    # epochs of rollouts of rollout_steps consecutive decisions.
+    rollout_epochs: int = _nonneg(default=0)
+    rollout_steps: int = _pos(default=16)
+    rollout_batch: int = _pos(default=256)
+    rollout_learning_rate: float = _pos(default=1e-4)
+    shift_margin: float = _nonneg(default=0.0)
 
 
 @dataclass(frozen=True)
@@ -120,6 +156,7 @@ class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     motor: MotorConfig = field(default_factory=MotorConfig)
     problem: ProblemConfig = field(default_factory=ProblemConfig)
+    preview: PreviewConfig = field(default_factory=PreviewConfig)
     rules: RulesConfig = field(default_factory=RulesConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     codegen: CodegenConfig = field(default_factory=CodegenConfig)
@@ -235,6 +272,12 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
         )
     if not cfg.codegen.prefix.isidentifier() or not cfg.codegen.prefix.isascii():
         raise EcogearError(f"{src}: codegen.prefix: not a C identifier: {cfg.codegen.prefix!r}")
+    if cfg.preview.model not in PREVIEW_MODELS:
+        raise EcogearError(f"{src}: preview.model: unknown model {cfg.preview.model!r} "
+                           f"(known: {', '.join(PREVIEW_MODELS)})")
+    if cfg.preview.model == "recorded" and not cfg.preview.recorded_dir:
+        raise EcogearError(f"{src}: preview.recorded_dir: needed for preview.model = "
+                           "'recorded' (a folder of CYCLE.csv prediction logs)")
     if cfg.training.validation_cycle == "":
         raise EcogearError(f"{src}: training.validation_cycle: must name a cycle")
     if check_files:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from .config import Config
 from .errors import EcogearError
+from .preview import Preview
 from .problem import Costs, CycleProblem, Window
 from .solvers.bonmin import BonminWindowSolver
 from .solvers.dp import solve_dp
@@ -52,6 +53,7 @@ class Context:
     c_lib: str | None = None
     progress: Callable[[str, int], Callable[[int], None]] | None = None
     tuned_rule: RuleParams | None = None
+    preview: Preview | None = None  # what every controller of the run is fed
 
 
 KNOWN = ("dp", "bonmin", "rule", "rule-tuned", "nn", "c")
@@ -84,7 +86,7 @@ def build_controller(name: str, ctx: Context):
             raise EcogearError("--controller c: needs --c-lib PATH (host shared library)")
         from .harness import CController
 
-        return CController(ctx.c_lib)
+        return CController(ctx.c_lib, ctx.preview)
     raise EcogearError(f"--controller: unknown controller {name!r} (known: {', '.join(KNOWN)})")
 
 

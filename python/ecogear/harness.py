@@ -4,11 +4,13 @@ and a closed-loop Controller that runs the C."""
 from __future__ import annotations
 
 import ctypes
+import json
 from pathlib import Path
 
 import numpy as np
 
 from .errors import EcogearError
+from .preview import Preview
 from .problem import Window
 
 STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", -1: "ERR_ARG"}
@@ -26,6 +28,7 @@ class CLib:
             step = getattr(self.lib, f"{prefix}_step")
             plan = getattr(self.lib, f"{prefix}_plan")
             model_hash = getattr(self.lib, f"{prefix}_model_hash")
+            preview = getattr(self.lib, f"{prefix}_preview")
         except (OSError, AttributeError) as e:
             raise EcogearError(f"{path}: not an ecogear controller ({e})") from None
         fp = ctypes.POINTER(ctypes.c_float)
@@ -33,11 +36,26 @@ class CLib:
         step.restype = ctypes.c_int
         plan.argtypes = [fp, fp, ctypes.c_int32, fp]
         plan.restype = ctypes.c_int
-        model_hash.argtypes = []
-        model_hash.restype = ctypes.c_char_p
+        for f in (model_hash, preview):
+            f.argtypes = []
+            f.restype = ctypes.c_char_p
         self._step, self._plan = step, plan
         self.model_hash = model_hash().decode()
+        self.preview = json.loads(preview().decode())
         self.path = path
+        # Only for a measured-signals preview: the routine's own predictor.
+        self._predict = getattr(self.lib, f"{prefix}_predict", None)
+        self._step_measured = getattr(self.lib, f"{prefix}_step_measured", None)
+        if self._predict is not None and self._step_measured is not None:
+            self._predict.argtypes = [ctypes.c_float, ctypes.c_float, fp, fp]
+            self._predict.restype = ctypes.c_int
+            self._step_measured.argtypes = [ctypes.c_float, ctypes.c_float, ctypes.c_int32,
+                                            ctypes.POINTER(ctypes.c_int32)]
+            self._step_measured.restype = ctypes.c_int
+
+    @property
+    def has_predictor(self) -> bool:
+        return self._step_measured is not None
 
     @staticmethod
     def _f32(a: np.ndarray) -> np.ndarray:
@@ -51,6 +69,19 @@ class CLib:
         st = self._step(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gear, ctypes.byref(out))
         return int(st), int(out.value)
 
+    def predict(self, speed_now: float, accel_last: float,
+                n: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """(status, speed, accel) of the routine's predictor."""
+        s, a = np.zeros(n, np.float32), np.zeros(n, np.float32)
+        fp = ctypes.POINTER(ctypes.c_float)
+        st = self._predict(speed_now, accel_last, s.ctypes.data_as(fp), a.ctypes.data_as(fp))
+        return int(st), s, a
+
+    def step_measured(self, speed_now: float, accel_last: float, gear: int) -> tuple[int, int]:
+        out = ctypes.c_int32(-99)
+        st = self._step_measured(speed_now, accel_last, gear, ctypes.byref(out))
+        return int(st), int(out.value)
+
     def plan(self, speed: np.ndarray, accel: np.ndarray, gear: int, n: int,
              g: int) -> tuple[int, np.ndarray]:
         s, a = self._f32(speed), self._f32(accel)
@@ -62,13 +93,22 @@ class CLib:
 
 
 class CController:
+    """The generated routine in closed loop. When the run's preview is the measured-signals
+    preview the routine was generated for, it gets only the measured signals and predicts
+    the window itself (PREFIX_step_measured); otherwise it is passed the run's window."""
+
     name = "c"
 
-    def __init__(self, lib_path: str | Path) -> None:
+    def __init__(self, lib_path: str | Path, preview: Preview | None = None) -> None:
         self.lib = CLib(lib_path)
+        self.measured = (preview is not None and preview.measured and self.lib.has_predictor
+                         and self.lib.preview == preview.describe())
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
-        st, g = self.lib.step(window.speed_mps, window.accel_mps2, gear)
+        if self.measured:
+            st, g = self.lib.step_measured(window.speed_now, window.accel_last, gear)
+        else:
+            st, g = self.lib.step(window.speed_mps, window.accel_mps2, gear)
         if st < 0:
             raise EcogearError(f"{self.lib.path}: step returned {STATUS.get(st, st)}")
         return g

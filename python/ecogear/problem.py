@@ -15,17 +15,22 @@ import numpy as np
 
 from .config import Config
 from .cycles import Cycle
+from .preview import Preview, measured_signals
 from .vehicle import StepTable, Vehicle
 
 
 @dataclass(frozen=True)
 class Window:
-    """What a controller sees at step t: the preview and its energy table."""
+    """What a controller sees at step t: the preview and its energy table (computed from the
+    preview, not from the true trace), and what the car measures now."""
 
     speed_mps: np.ndarray  # (N,) step start speeds
     accel_mps2: np.ndarray  # (N,)
     grade: np.ndarray  # (N,)
     table: StepTable  # (N, G)
+    t: int = 0  # decision time (step index)
+    speed_now: float = 0.0  # measured, float32-rounded
+    accel_last: float = 0.0  # acceleration over the last step, float32-rounded
 
 
 @dataclass(frozen=True)
@@ -41,22 +46,51 @@ def costs_from(cfg: Config) -> Costs:
 
 
 class CycleProblem:
-    """A cycle with its step table, padded at the end with standstill for the last windows."""
+    """A cycle with its true step table, padded at the end with standstill for the last
+    windows, and the windows a preview model gives the controller (default: the truth)."""
 
-    def __init__(self, cycle: Cycle, vehicle: Vehicle, horizon: int) -> None:
+    def __init__(self, cycle: Cycle, vehicle: Vehicle, horizon: int,
+                 preview: Preview | None = None) -> None:
         self.cycle = cycle
         self.vehicle = vehicle
         self.horizon = horizon
+        self.preview = preview
         pad = horizon
         self.speed = np.concatenate([cycle.step_speed_mps, np.zeros(pad)])
         self.accel = np.concatenate([cycle.accel_mps2, np.zeros(pad)])
         self.grade = np.concatenate([cycle.grade, np.zeros(pad)])
         self.table = vehicle.step_table(self.speed, self.accel, self.grade)
         self.num_steps = cycle.num_steps
+        self.speed_now, self.accel_last = measured_signals(cycle)
+        if preview is None or preview.model == "perfect":
+            self.pred_speed = self.pred_accel = None
+        else:
+            self.pred_speed, self.pred_accel = preview.windows(cycle, self.speed, self.accel)
+            idx = np.arange(self.num_steps)[:, None] + np.arange(horizon)
+            # The grade ahead is the map's (known to the controller); speeds are predicted.
+            self.pred_grade = self.grade[idx]
+            self.pred_table = vehicle.step_table(self.pred_speed, self.pred_accel,
+                                                 self.pred_grade)
+
+    def true_window(self, t: int) -> Window:
+        s = slice(t, t + self.horizon)
+        return Window(self.speed[s], self.accel[s], self.grade[s], self.table[s], t,
+                      float(self.speed_now[t]), float(self.accel_last[t]))
 
     def window(self, t: int) -> Window:
-        s = slice(t, t + self.horizon)
-        return Window(self.speed[s], self.accel[s], self.grade[s], self.table[s])
+        """The controller's window at decision time t (the preview's)."""
+        if self.pred_speed is None:
+            return self.true_window(t)
+        return Window(self.pred_speed[t], self.pred_accel[t], self.pred_grade[t],
+                      self.pred_table[t], t, float(self.speed_now[t]),
+                      float(self.accel_last[t]))
+
+    def windows_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every decision time's controller window as (T, N) speed, accel, grade."""
+        if self.pred_speed is not None:
+            return self.pred_speed, self.pred_accel, self.pred_grade
+        idx = np.arange(self.num_steps)[:, None] + np.arange(self.horizon)
+        return self.speed[idx], self.accel[idx], self.grade[idx]
 
     @property
     def cycle_table(self) -> StepTable:

@@ -156,3 +156,43 @@ def plot_cycle(
     _save(fig, paths[1])
     plt.close(fig)
     return paths
+
+
+def busiest_stretch(problem: CycleProblem, length: int) -> int:
+    """Start of the `length`-step stretch with the most acceleration (for the preview plot)."""
+    a = np.abs(problem.cycle.accel_mps2)
+    if len(a) <= length:
+        return 0
+    sums = np.convolve(a, np.ones(length), mode="valid")
+    return int(np.argmax(sums))
+
+
+def plot_preview(out_dir: Path, problem: CycleProblem, length: int = 120,
+                 every: int = 2) -> Path:
+    """The true speed over the busiest stretch of the cycle, with the window the controller
+    was given at every `every`-th decision time drawn from where it was predicted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    name, dt, n = problem.cycle.name, problem.cycle.dt_s, problem.horizon
+    t0 = busiest_stretch(problem, length)
+    ts = np.arange(t0, min(t0 + length, problem.num_steps))
+    fig, ax = plt.subplots(figsize=(11, 4))
+    ax.plot(ts * dt, problem.cycle.step_speed_mps[ts] * 3.6, color="k", lw=1.6, label="true")
+    speed, accel, _ = problem.windows_arrays()
+    for i, t in enumerate(ts[::every]):
+        v = np.concatenate([speed[t], [max(speed[t, -1] + accel[t, -1] * dt, 0.0)]])
+        ax.plot((t + np.arange(n + 1)) * dt, v * 3.6, color="tab:orange", lw=0.8, alpha=0.6,
+                label="predicted windows" if i == 0 else None)
+    model = problem.preview.model if problem.preview is not None else "perfect"
+    ax.set_title(f"{name}: {model} preview, the {n}-step window at every {every}nd decision")
+    ax.set_xlabel("time s")
+    ax.set_ylabel("speed km/h")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    path = out_dir / f"{name}_preview.png"
+    _save(fig, path)
+    plt.close(fig)
+    return path

@@ -2,6 +2,9 @@
 the current gear and returns the gear for step t; the simulator applies it and integrates
 energy with the same model the MPC uses.
 
+The controller sees the preview's window (problem.window); energy, feasibility and
+disallowed gears are booked on the true trace (problem.table).
+
 The simulator enforces the minimum dwell for every controller alike (a shift requested
 before the dwell has elapsed is held back, unless the held gear is not allowed) and counts,
 but never hides, a controller that picks a gear that is not allowed.
@@ -21,6 +24,9 @@ from .problem import Costs, CycleProblem, Window
 
 class Controller(Protocol):
     name: str
+    # False for a controller that reads only the current step (a shift schedule reads the
+    # driver's torque request now): it gets the true window whatever the preview.
+    uses_preview: bool
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
         """Gear (0-based) for the first step of the window."""
@@ -48,6 +54,7 @@ class SimResult:
             "shifts": self.shifts,
             "infeasible_steps": self.infeasible_steps,
             "disallowed_steps": self.disallowed_steps,
+            "dwell_overrides": self.dwell_overrides,
             "solve_ms": {
                 "mean": float(ms.mean()),
                 "p50": float(np.median(ms)),
@@ -71,7 +78,8 @@ def simulate(
     gear, held = initial_gear, d
     shifts = overrides = 0
     for t in range(n):
-        w = problem.window(t)
+        w = problem.window(t) if getattr(controller, "uses_preview", True) \
+            else problem.true_window(t)
         t0 = time.perf_counter()
         g = int(controller.decide(w, gear, held))
         solve_s[t] = time.perf_counter() - t0

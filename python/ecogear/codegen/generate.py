@@ -28,9 +28,10 @@ from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, load_cycle
 from ..errors import EcogearError
 from ..nn.artifacts import load_net, load_onnx
-from ..nn.controller import shielded_argmax
+from ..nn.controller import shielded_argmax, with_margin
 from ..nn.features import window_features
 from ..nn.model import GearNet
+from ..preview import preview_from
 from ..problem import CycleProblem, costs_from
 from ..resources import runtime_dir, templates_dir
 from ..vehicle import Vehicle
@@ -69,23 +70,28 @@ def _env() -> jinja2.Environment:
                               lstrip_blocks=True, keep_trailing_newline=True)
 
 
-def _sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """`count` windows spread evenly over the cycles: float32 (speed, accel), (count, N)."""
+def _sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, ...]:
+    """`count` windows spread evenly over the cycles, as the controller sees them (the
+    problems' preview): float32 (speed, accel), (count, N), and the measured signals
+    (speed now, last acceleration), (count,)."""
     rng = np.random.default_rng(seed)
-    speeds, accels = [], []
+    speeds, accels, now, last = [], [], [], []
     for p in problems:
         for t in rng.choice(p.num_steps, count // len(problems), replace=False):
             w = p.window(int(t))
             speeds.append(w.speed_mps)
             accels.append(w.accel_mps2)
-    return np.array(speeds, np.float32), np.array(accels, np.float32)
+            now.append(w.speed_now)
+            last.append(w.accel_last)
+    return (np.array(speeds, np.float32), np.array(accels, np.float32),
+            np.array(now, np.float32), np.array(last, np.float32))
 
 
 def bench_windows(problems: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The benchmark's windows (float32 speed, accel, (BENCH_WINDOWS, N)) and current gears
     (window w starts in gear w % G, as the C benchmark does); ecogear-bench gives the other
     methods the same ones."""
-    sp, ac = _sample_windows(problems, BENCH_WINDOWS, 2)
+    sp, ac, _, _ = _sample_windows(problems, BENCH_WINDOWS, 2)
     return sp, ac, np.arange(len(sp)) % problems[0].vehicle.num_gears
 
 
@@ -124,7 +130,20 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
     w_out[:, : last.weight.shape[1]] = last.weight
     v, mot, pr = cfg.vehicle, cfg.motor, cfg.problem
     costs = costs_from(cfg)
+    preview = preview_from(cfg, vehicle.top_speed_mps)
+    margin = float(manifest["controller"]["shift_margin"])
+    measured = {}
+    if preview.measured:
+        gains = preview.gains()
+        measured = {"gains": ", ".join(dlit(x) for x in gains),
+                    "gains_desc": {"hold": "0: constant speed",
+                                   "const-accel": "1: the acceleration held",
+                                   "decay": f"{cfg.preview.decay_per_s:g}^((k+1) dt)"}[
+                                       preview.model]}
     return {
+        "preview": manifest["preview"], "measured": preview.measured, **measured,
+        "preview_json": json.dumps(manifest["preview"], sort_keys=True).replace('"', '\\"'),
+        "margin": margin, "margin_lit": lit(margin),
         "version": __version__, "weights_hash": manifest["weights_sha256"],
         "config_hash": manifest["config_sha256"], "command": command,
         "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
@@ -149,26 +168,29 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
     }
 
 
-def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int) -> dict:
+def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
+            margin: float) -> dict:
     """Golden vectors from PyTorch for the self-test, windows for the benchmark, and a trace
     for the ECU task example."""
-    sp, ac = _sample_windows(problems, GOLDEN_WINDOWS, 1)
+    sp, ac, now, last = _sample_windows(problems, GOLDEN_WINDOWS, 1)
     # Every window with every current gear, in one batch.
     gears = np.tile(np.arange(g), len(sp))
     x = window_features(np.repeat(sp, g, 0), np.repeat(ac, g, 0), gears, net.spec)
     with torch.no_grad():
         z = net.logits(torch.from_numpy(x)).numpy()
     allowed = vehicle.step_table(sp[:, 0].astype(np.float64), ac[:, 0].astype(np.float64)).allowed
+    z0 = with_margin(z[:, 0], gears, margin)
     cases = []
     for i, gear in enumerate(gears):
         k = i // g
-        top = np.sort(z[i, 0])
-        chosen = shielded_argmax(z[i, 0], allowed[k])
+        top = np.sort(z0[i])
+        chosen = shielded_argmax(z0[i], allowed[k])
         cases.append({
             "speed": ", ".join(lit(v) for v in sp[k]),
             "accel": ", ".join(lit(v) for v in ac[k]),
+            "now": lit(now[k]), "last": lit(last[k]),
             "gear": int(gear), "expect_gear": chosen,
-            "expect_status": 0 if chosen == int(np.argmax(z[i, 0])) else 2,
+            "expect_status": 0 if chosen == int(np.argmax(z0[i])) else 2,
             "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z[i].ravel()),
         })
     bs, ba, bg = bench_windows(problems)
@@ -206,10 +228,15 @@ def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str,
     ir = read_graph(model, f"{model_dir}/model.onnx")
     vehicle = Vehicle(cfg)
     ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
-    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
+    # Golden windows as the routine will see them: from its own predictor for a
+    # measured-signals preview, else the true windows (any window is a valid input).
+    preview = preview_from(cfg, vehicle.top_speed_mps)
+    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon,
+                             preview if preview.measured else None)
                 for c in BUNDLED]  # nedc first
     # load_onnx has verified the manifest's hashes of model.pt too.
-    ctx.update(_golden(load_net(model_dir), vehicle, problems, ctx["N"], ctx["G"]))
+    ctx.update(_golden(load_net(model_dir), vehicle, problems, ctx["N"], ctx["G"],
+                       ctx["margin"]))
     env = _env()
     p = ctx["prefix"]
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in FILES.items()}

@@ -21,7 +21,7 @@ from ..errors import EcogearError
 from .export import OPSET, folded_layers, to_onnx, weights_digest
 from .model import GearNet, NetSpec
 
-MANIFEST_FORMAT = 1
+MANIFEST_FORMAT = 2  # 2: preview and controller (shift margin)
 
 
 def _sha256(path: Path) -> str:
@@ -63,6 +63,9 @@ def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]
         "network": dataclasses.asdict(spec),
         "input": {"name": "x", "dtype": "float32", "size": spec.num_inputs,
                   "layout": spec.input_layout()},
+        # What the controller is fed, and the decision rule around the network.
+        "preview": metrics["preview"],
+        "controller": {"shift_margin": metrics["shift_margin"]},
         "outputs": [
             {"name": "logits", "shape": [spec.horizon, spec.num_gears],
              "meaning": "z per horizon step and gear"},

@@ -1,5 +1,7 @@
-"""The trained network as a closed-loop controller: argmax of the first pair, restricted to
-the gears allowed at this step (the same feasibility shield the C routine applies)."""
+"""The trained network as a closed-loop controller: argmax of the first pair, the current
+gear's logit raised by the shift margin (hysteresis against chatter under an uncertain
+preview), restricted to the gears allowed at this step (the same feasibility shield the C
+routine applies)."""
 
 from __future__ import annotations
 
@@ -19,22 +21,33 @@ def shielded_argmax(scores: np.ndarray, allowed: np.ndarray) -> int:
     return int(np.argmax(s))
 
 
+def with_margin(z0: np.ndarray, gear: np.ndarray | int, margin: float) -> np.ndarray:
+    """First-pair logits (..., G) with the current gear's raised by the margin, in float32
+    as the C routine does it."""
+    z = np.array(z0, dtype=np.float32, copy=True)
+    g = np.asarray(gear)
+    np.put_along_axis(z, g[..., None], np.take_along_axis(z, g[..., None], -1)
+                      + np.float32(margin), -1)
+    return z
+
+
 class NNController:
     name = "nn"
 
-    def __init__(self, net: GearNet) -> None:
+    def __init__(self, net: GearNet, shift_margin: float = 0.0) -> None:
         self.net = net.eval()
         self.spec = net.spec
+        self.shift_margin = shift_margin
 
     @classmethod
     def from_dir(cls, model_dir: str, vehicle: Vehicle) -> NNController:
-        net, _ = load_model(model_dir)
+        net, manifest = load_model(model_dir)
         if net.spec.num_gears != vehicle.num_gears:
             from ..errors import EcogearError
 
             raise EcogearError(f"{model_dir}: model has {net.spec.num_gears} gears, "
                                f"config has {vehicle.num_gears}")
-        return cls(net)
+        return cls(net, float(manifest["controller"]["shift_margin"]))
 
     def first_logits(self, window: Window, gear: int) -> np.ndarray:
         x = torch.from_numpy(single(window, gear, self.spec))[None]
@@ -42,4 +55,5 @@ class NNController:
             return self.net.logits(x)[0, 0].numpy()
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
-        return shielded_argmax(self.first_logits(window, gear), window.table.allowed[0])
+        z = with_margin(self.first_logits(window, gear), gear, self.shift_margin)
+        return shielded_argmax(z, window.table.allowed[0])

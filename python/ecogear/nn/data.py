@@ -10,6 +10,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from ..cycles import KMH, Cycle, load_cycle
+from ..preview import Preview
 from ..problem import CycleProblem
 from ..vehicle import Vehicle
 
@@ -28,14 +29,15 @@ class WindowSet:
 
 
 def problem_windows(problem: CycleProblem, num_gears: int) -> WindowSet:
-    """Every window of a cycle, once per current gear."""
+    """Every window of a cycle, once per current gear: the inputs are what the controller
+    sees (the problem's preview), the costs are the true trace's."""
     n, steps = problem.horizon, problem.num_steps
 
     def win(a: np.ndarray) -> np.ndarray:
         return sliding_window_view(a, n, axis=0)[:steps]
 
     t = problem.table
-    speed, accel, grade = win(problem.speed), win(problem.accel), win(problem.grade)
+    speed, accel, grade = problem.windows_arrays()
     energy = np.moveaxis(win(t.energy_j), -1, 1)
     allowed = np.moveaxis(win(t.allowed), -1, 1)
     reps = [np.repeat(a, num_gears, axis=0) for a in (speed, accel, grade, energy, allowed)]
@@ -65,8 +67,10 @@ def synthetic_cycle(rng: np.random.Generator, duration_s: int, dt: float,
     return Cycle("synthetic", dt, speed, grade)
 
 
-def training_windows(vehicle: Vehicle, cycles: Sequence[str], horizon: int, dt: float,
-                     augment: bool, use_grade: bool, seed: int) -> WindowSet:
+def training_problems(vehicle: Vehicle, cycles: Sequence[str], horizon: int, dt: float,
+                      augment: bool, use_grade: bool, seed: int,
+                      preview: Preview | None = None) -> list[CycleProblem]:
+    """The training cycles (and their augmented copies) as problems fed `preview`."""
     rng = np.random.default_rng(seed)
     base = [load_cycle(c, dt) for c in cycles]
     all_cycles = list(base)
@@ -76,5 +80,8 @@ def training_windows(vehicle: Vehicle, cycles: Sequence[str], horizon: int, dt: 
                 all_cycles.append(Cycle(f"{c.name}x{s}", dt, c.speed_mps * s, c.grade))
         total = int(sum(c.duration_s for c in base))
         all_cycles.append(synthetic_cycle(rng, total, dt, use_grade))
-    g = vehicle.num_gears
-    return concat([problem_windows(CycleProblem(c, vehicle, horizon), g) for c in all_cycles])
+    return [CycleProblem(c, vehicle, horizon, preview) for c in all_cycles]
+
+
+def training_windows(problems: Sequence[CycleProblem], num_gears: int) -> WindowSet:
+    return concat([problem_windows(p, num_gears) for p in problems])

@@ -3,6 +3,8 @@ DP is only used to measure)."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import io
 import time
 from dataclasses import dataclass
@@ -17,14 +19,17 @@ from ..atomic import atomic_path
 from ..config import Config
 from ..cycles import load_cycle
 from ..errors import EcogearError
+from ..preview import TRAINING_REALISATION, preview_from
 from ..problem import CycleProblem, costs_from
 from ..sim import simulate
 from ..vehicle import Vehicle
+from .closed_loop import ClosedLoopScore
 from .controller import NNController
-from .data import WindowSet, training_windows
+from .data import WindowSet, training_problems, training_windows
 from .features import window_features
 from .loss import binary_penalty, relaxed_objective, training_costs
 from .model import GearNet, NetSpec
+from .rollout import RolloutData, rollout_data, rollout_loss
 
 COST_SCALE_J = 1000.0  # per-step costs in kJ
 COST_CAP = 5.0  # a disallowed gear costs 5 kJ more than the best one
@@ -48,9 +53,10 @@ def _tensors(ws: WindowSet, spec: NetSpec) -> tuple[torch.Tensor, ...]:
     return torch.from_numpy(x), torch.from_numpy(costs), torch.from_numpy(g0)
 
 
-def closed_loop_gap(net: GearNet, problem: CycleProblem, costs, dp_objective: float) -> float:
+def closed_loop_gap(net: GearNet, problem: CycleProblem, costs, dp_objective: float,
+                    margin: float = 0.0) -> float:
     """Closed-loop objective of the net relative to the DP MPC, in percent."""
-    r = simulate(problem, NNController(net), costs)
+    r = simulate(problem, NNController(net, margin), costs)
     return 100.0 * (r.objective_j - dp_objective) / dp_objective
 
 
@@ -85,6 +91,49 @@ def _load_checkpoint(path: Path, cfg: Config) -> dict:
     return state
 
 
+def _select_now(epoch: int, all_epochs: int, every: int) -> bool:
+    """Whether to score the snapshot after `epoch` (0-based) for selection."""
+    done = epoch + 1
+    return every > 0 and done >= all_epochs // 3 and (done % every == 0 or done == all_epochs)
+
+
+def _window_epoch(net: GearNet, opt: torch.optim.Optimizer, x: torch.Tensor, c: torch.Tensor,
+                  g0: torch.Tensor, gen: torch.Generator, tc, shift: float) -> float:
+    """One pass over the windows (the paper's loss); the mean loss."""
+    n = len(x)
+    perm = torch.randperm(n, generator=gen)
+    xp, cp, gp = x[perm], c[perm], g0[perm]
+    total = torch.zeros(())
+    for i in range(0, n, tc.batch_size):
+        sl = slice(i, i + tc.batch_size)
+        b = net(xp[sl])
+        loss = (tc.w_cost * relaxed_objective(b, cp[sl], gp[sl], shift)
+                + tc.w_binary * binary_penalty(b)).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total += loss.detach() * b.shape[0]
+    return float(total) / n
+
+
+def _rollout_epoch(net: GearNet, opt: torch.optim.Optimizer, roll: RolloutData,
+                   gen: torch.Generator, tc, shift: float, num_gears: int) -> float:
+    """One pass over every rollout start, each from a random current gear."""
+    starts = roll.starts[torch.randperm(len(roll.starts), generator=gen)]
+    gears = torch.randint(num_gears, (len(starts),), generator=gen)
+    eye = torch.eye(num_gears)
+    total = 0.0
+    for i in range(0, len(starts), tc.rollout_batch):
+        sl = slice(i, i + tc.rollout_batch)
+        loss = tc.w_cost * rollout_loss(net, roll, starts[sl], eye[gears[sl]],
+                                        tc.rollout_steps, shift, tc.w_binary)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total += loss.item() * len(starts[sl])
+    return total / len(starts)
+
+
 def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = None,
           resume: bool = False) -> TrainResult:
     """Trains from scratch, or with `resume` from `checkpoint` (written atomically after every
@@ -105,8 +154,13 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         vehicle = Vehicle(cfg)
         costs = costs_from(cfg)
         spec = spec_from(cfg, vehicle.num_gears)
-        ws = training_windows(vehicle, tc.cycles, cfg.problem.horizon, cfg.problem.dt_s,
-                              tc.augment, tc.use_grade, tc.seed)
+        preview = preview_from(cfg, vehicle.top_speed_mps, realisation=TRAINING_REALISATION)
+        reps = tc.preview_realisations if preview.model == "planner" else 1
+        problems = [p for r in range(reps) for p in training_problems(
+            vehicle, tc.cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment,
+            tc.use_grade, tc.seed,
+            dataclasses.replace(preview, realisation=preview.realisation + r))]
+        ws = training_windows(problems, vehicle.num_gears)
         x, c, g0 = _tensors(ws, spec)
         net = GearNet(spec)
         net.in_mean.copy_(x.mean(0))
@@ -114,13 +168,22 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         opt = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
         shift = costs.shift_cost_j / COST_SCALE_J
         val = CycleProblem(load_cycle(tc.validation_cycle, cfg.problem.dt_s), vehicle,
-                           cfg.problem.horizon)
-        dp_obj = simulate(val, DPController(costs), costs).objective_j
+                           cfg.problem.horizon, preview_from(cfg, vehicle.top_speed_mps))
+        # The yardstick is the exact MPC with the true future, whatever the preview.
+        val_true = CycleProblem(val.cycle, vehicle, cfg.problem.horizon)
+        dp_obj = simulate(val_true, DPController(costs), costs).objective_j
         gen = torch.Generator().manual_seed(tc.seed)
         n = len(ws)
         history: list[float] = []
         gap = float("nan")
         start, before = 0, 0.0
+        # training.epochs counts passes over one realisation's worth of windows, so a
+        # planner model with several realisations trains in the same time.
+        window_epochs = -(-tc.epochs // reps)
+        all_epochs = window_epochs + tc.rollout_epochs
+        # The real training cycles (not the augmented copies), fed the training preview.
+        scorer = ClosedLoopScore(problems[: len(tc.cycles)], costs)
+        best: dict[str, Any] = {"score": float("inf"), "epoch": 0, "net": None}
         if resume and checkpoint is not None and checkpoint.is_file():
             state = _load_checkpoint(checkpoint, cfg)
             net.load_state_dict(state["net"])
@@ -128,45 +191,64 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
             gen.set_state(state["gen"])
             start, history = int(state["epoch"]), list(state["history"])
             gap, before = float(state["gap"]), float(state["seconds"])
-        bar = tqdm(range(start, tc.epochs), desc="training", disable=not show_progress or None,
-                   dynamic_ncols=True, initial=start, total=tc.epochs)
+            best = state["best"]
+        roll = (rollout_data(problems, tc.use_grade, tc.rollout_steps, COST_SCALE_J, COST_CAP)
+                if tc.rollout_epochs else None)
+        bar = tqdm(range(start, all_epochs), desc="training",
+                   disable=not show_progress or None, dynamic_ncols=True, initial=start,
+                   total=all_epochs)
         saved = start
         try:
             for epoch in bar:
-                perm = torch.randperm(n, generator=gen)
-                xp, cp, gp = x[perm], c[perm], g0[perm]
-                total = torch.zeros(())
-                for i in range(0, n, tc.batch_size):
-                    sl = slice(i, i + tc.batch_size)
-                    b = net(xp[sl])
-                    loss = (tc.w_cost * relaxed_objective(b, cp[sl], gp[sl], shift)
-                            + tc.w_binary * binary_penalty(b)).mean()
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    total += loss.detach() * b.shape[0]
-                total = float(total)
-                if epoch % 25 == 24 or epoch == tc.epochs - 1:
+                if epoch < window_epochs:
+                    mean_loss = _window_epoch(net, opt, x, c, g0, gen, tc, shift)
+                else:
+                    assert roll is not None
+                    for group in opt.param_groups:
+                        group["lr"] = tc.rollout_learning_rate
+                    mean_loss = _rollout_epoch(net, opt, roll, gen, tc, shift, spec.num_gears)
+                if epoch % 25 == 24 or epoch == all_epochs - 1:
                     gap = closed_loop_gap(net, val, costs, dp_obj)
-                history.append(total / n)
-                bar.set_postfix(loss=f"{total / n:.4f}", gap=f"{gap:.3f}%")
+                if _select_now(epoch, all_epochs, tc.select_every):
+                    score = scorer.score(net)
+                    if score < best["score"]:
+                        best = {"score": score, "epoch": epoch + 1,
+                                "net": copy.deepcopy(net.state_dict())}
+                history.append(mean_loss)
+                bar.set_postfix(loss=f"{mean_loss:.4f}", gap=f"{gap:.3f}%")
                 if checkpoint is not None:
                     _save_checkpoint(checkpoint, {
                         "epoch": epoch + 1, "net": net.state_dict(), "opt": opt.state_dict(),
-                        "gen": gen.get_state(), "history": history, "gap": gap,
+                        "gen": gen.get_state(), "history": history, "gap": gap, "best": best,
                         "seconds": before + time.perf_counter() - t0,
                         "config_sha256": cfg.digest()})
                     saved = epoch + 1
         except KeyboardInterrupt:
             raise TrainingInterrupted(saved if checkpoint is not None else 0) from None
+        if best["net"] is not None:
+            net.load_state_dict(best["net"])
         net.eval()
+        if tc.tune_shift_margin:
+            margin, by_margin = scorer.tune_margin(net)
+        else:
+            margin, by_margin = tc.shift_margin, {}
+        gap = closed_loop_gap(net, val, costs, dp_obj, margin)
         metrics = {
-            "epochs": tc.epochs,
+            "epochs": window_epochs,
+            "rollout_epochs": tc.rollout_epochs,
+            "preview_realisations": reps,
             "windows": n,
             "final_loss": history[-1],
             "loss_history": history[:: max(1, len(history) // 50)],
             "validation_cycle": tc.validation_cycle,
-            "validation_gap_pct": gap,  # measured after the last epoch
+            "validation_gap_pct": gap,  # of the kept net, with the shift margin
+            # the kept snapshot and its mean closed-loop gap on training.cycles (margin 0)
+            "selected_epoch": best["epoch"] or all_epochs,
+            "selected_score_pct": best["score"] if best["net"] is not None else None,
+            "preview": preview.describe(),
+            "shift_margin": margin,
+            # each margin's mean closed-loop gap on training.cycles, percent
+            "shift_margin_gap_pct": by_margin,
             "seconds": before + time.perf_counter() - t0,
             "resumed_from_epoch": start,
         }

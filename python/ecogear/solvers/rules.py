@@ -41,6 +41,8 @@ class RuleParams:
 
 
 class RuleController:
+    uses_preview = False  # reads the current step's demand only, never the preview
+
     def __init__(self, vehicle: Vehicle, params: RuleParams, name: str = "rule") -> None:
         self.name = name
         self.params = params
