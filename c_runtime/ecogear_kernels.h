@@ -412,15 +412,6 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
 #endif
 }
 
-/* y = max(y, 0) in place. */
-static inline void ecogear_rt_relu_inplace(float *y, int32_t n)
-{
-    int32_t i;
-    for (i = 0; i < n; ++i) {
-        y[i] = y[i] < 0.0f ? 0.0f : y[i];
-    }
-}
-
 /* z[0] = bias[0] + r0 . x and z[1] = bias[1] + r1 . x, sharing the loads of x; the NEON path takes 16
  * at a time and finishes the rest in scalar. */
 static inline void ecogear_rt_dot2(const float *r0, const float *r1, const float *x, int32_t n,

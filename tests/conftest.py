@@ -12,6 +12,17 @@ from ecogear.vehicle import Vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# Tests that need one of these train a model or build C: they are the slow lane. Develop with
+# `pytest -m "not slow"`; CI runs everything.
+SLOW_FIXTURES = {"trained_model", "host", "arm", "decay_model", "decay_host", "decay_arm",
+                 "bench"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(scope="session")
 def cfg():

@@ -85,7 +85,7 @@ def test_c_matches_pytorch_in_closed_loop(host, model):
         gears = np.concatenate([[0], rt.gears[:-1]])
         for t in range(p.num_steps):
             w = p.window(t)
-            st, scores = lib.plan(w.speed_mps, w.accel_mps2, int(gears[t]), 8, 2)
+            st, scores = lib.plan(w.speed_mps, w.accel_mps2, int(gears[t]))
             assert st == 0
             x = window_features(w.speed_mps[None], w.accel_mps2[None], gears[t:t + 1], net.spec)
             with torch.no_grad():
@@ -110,7 +110,7 @@ def test_c_matches_pytorch_on_100k_random_windows(host, model):
         ref = net.logits(torch.from_numpy(x)).numpy()
     worst, disagree, ties = 0.0, 0, 0
     for i in range(n):
-        st, scores = lib.plan(speed[i], accel[i], int(gear[i]), 8, 2)
+        st, scores = lib.plan(speed[i], accel[i], int(gear[i]))
         assert st == 0
         worst = max(worst, float(np.abs(scores[0] - ref[i, 0]).max()))
         margin = abs(ref[i, 0, 0] - ref[i, 0, 1])
@@ -184,9 +184,12 @@ def test_cppcheck_clean(host):
 
 def test_regenerate_is_noop_and_prefix_changes_symbols(model, host, tmp_path):
     out = tmp_path / "g"
-    r1 = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out))
-    r2 = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out))
-    assert "written" in r1.stdout and "unchanged" in r2.stdout
+    r1 = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", "g",
+                 cwd=tmp_path)
+    # the same inputs from an absolute path, with the arguments in another order
+    r2 = run_cli("ecogear-codegen", "--out", str(out.resolve()), "--target", "host",
+                 "--model", str(model))
+    assert "written" in r1.stdout and "unchanged" in r2.stdout, r2.stdout + r2.stderr
     r3 = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out),
                  "--prefix", "gearbox_b", "--build")
     assert r3.returncode == 0, r3.stderr

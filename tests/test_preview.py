@@ -254,7 +254,6 @@ def test_margin_keeps_the_current_gear_unless_another_is_clearly_better():
 
 # ------------------------------------------------------------------ training for a preview
 
-@pytest.mark.slow
 def test_decay_model_records_its_preview_and_margin(decay_model):
     net, manifest = load_model(decay_model)
     assert manifest["preview"] == {"model": "decay", "decay_per_s": 0.6}
@@ -265,7 +264,6 @@ def test_decay_model_records_its_preview_and_margin(decay_model):
     assert ctrl.shift_margin == DECAY_MARGIN
 
 
-@pytest.mark.slow
 def test_tuned_margin_is_the_best_of_the_grid(trained_model):
     """The tuner's choice is the grid point with the lowest recorded closed-loop gap."""
     _, manifest = load_model(trained_model)
@@ -294,7 +292,6 @@ def _records(rows) -> str:
     return "".join(f"{g} {hx(v)} {hx(a)}\n" for g, v, a, _, _ in rows)
 
 
-@pytest.mark.slow
 def test_c_predictor_matches_python_on_every_window(decay_host):
     lib = CLib(decay_host / "build" / "libecogear_controller.so")
     assert lib.has_predictor and lib.preview == {"model": "decay", "decay_per_s": 0.6}
@@ -306,7 +303,7 @@ def test_c_predictor_matches_python_on_every_window(decay_host):
         p = CycleProblem(load_cycle(name), vehicle, 8, pv)
         sp, ac, _ = p.windows_arrays()
         for t in range(p.num_steps):
-            st, s, a = lib.predict(p.speed_now[t], p.accel_last[t], 8)
+            st, s, a = lib.predict(p.speed_now[t], p.accel_last[t])
             assert st == 0
             d = max(np.abs(s - sp[t]).max() / max(1.0, np.abs(sp[t]).max()),
                     np.abs(a - ac[t]).max() / max(1.0, np.abs(ac[t]).max()))
@@ -315,7 +312,6 @@ def test_c_predictor_matches_python_on_every_window(decay_host):
     assert worst <= 1e-6
 
 
-@pytest.mark.slow
 def test_c_decides_as_python_in_closed_loop_from_measured_signals(decay_model, decay_host):
     """nn (PyTorch on Python's predicted window) and c (the routine predicting its own window
     from speed now and last acceleration, with the shift margin) over the bundled cycles."""
@@ -333,7 +329,6 @@ def test_c_decides_as_python_in_closed_loop_from_measured_signals(decay_model, d
         assert nn["energy_kwh"] == c["energy_kwh"] and nn["shifts"] == c["shifts"], name
 
 
-@pytest.mark.slow
 def test_every_gear_from_measured_signals_matches_python_on_host_and_arm(
         decay_model, decay_host, decay_arm, tmp_path):
     """Every decision time of the bundled cycles from both gears: the C predictor's window

@@ -11,6 +11,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from ecogear.resources import runtime_dir
@@ -42,6 +43,7 @@ def _lib(tmp_path):
     return lib, fp
 
 
+@pytest.mark.slow
 def test_tanh_exhaustive_error_bound(tmp_path):
     lib, fp = _lib(tmp_path)
     end = int(np.array(10.0, np.float32).view(np.uint32))
@@ -87,6 +89,7 @@ def test_tanh_special_values(tmp_path):
     assert np.array_equal(ys, -ys[::-1])
 
 
+@pytest.mark.slow
 def test_neon_tanh_sampled_under_qemu(tmp_path):
     for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
         assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"

@@ -135,7 +135,7 @@ class TrainingConfig:
     select_every: int = _nonneg(default=10)
     # planner preview: train on this many error realisations of each cycle (none of them
     # the one evaluation uses); other previews are deterministic and use one.
-    preview_realisations: int = _pos(default=1)
+    preview_realisations: int = _pos(default=3)
     # Closed-loop sequence training after the window epochs (nn/rollout.py): this many
     # epochs of rollouts of rollout_steps consecutive decisions.
     rollout_epochs: int = _nonneg(default=0)

@@ -75,6 +75,11 @@ def build_controller(name: str, ctx: Context):
             ctx.tuned_rule, _ = tune_rules(ctx.vehicle, ctx.training_problems(), ctx.costs,
                                            tick)
         return RuleController(ctx.vehicle, ctx.tuned_rule, "rule-tuned")
+    if name in ("nn", "c") and ctx.costs.dwell_steps > 1:
+        raise EcogearError(f"--controller {name}: problem.min_dwell_s = "
+                           f"{cfg.problem.min_dwell_s:g}: the network and the generated C do "
+                           "not honour a minimum dwell (dp, bonmin and the rules do); set it "
+                           "to 0")
     if name == "nn":
         if ctx.model_dir is None:
             raise EcogearError("--controller nn: needs --model DIR")
@@ -86,7 +91,21 @@ def build_controller(name: str, ctx: Context):
             raise EcogearError("--controller c: needs --c-lib PATH (host shared library)")
         from .harness import CController
 
-        return CController(ctx.c_lib, ctx.preview)
+        ctrl = CController(ctx.c_lib, ctx.preview)
+        lib = ctrl.lib
+        if (lib.horizon, lib.num_gears) != (cfg.problem.horizon, ctx.vehicle.num_gears):
+            raise EcogearError(f"{lib.path}: built for horizon {lib.horizon} and "
+                               f"{lib.num_gears} gears, the config has "
+                               f"{cfg.problem.horizon} and {ctx.vehicle.num_gears}")
+        if ctx.model_dir is not None:
+            from .nn.artifacts import read_manifest
+
+            want = read_manifest(ctx.model_dir)["weights_sha256"]
+            if lib.model_hash != want:
+                raise EcogearError(f"{lib.path}: generated from another model (weights "
+                                   f"{lib.model_hash[:12]}) than --model {ctx.model_dir} "
+                                   f"({want[:12]})")
+        return ctrl
     raise EcogearError(f"--controller: unknown controller {name!r} (known: {', '.join(KNOWN)})")
 
 

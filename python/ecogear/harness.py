@@ -29,6 +29,7 @@ class CLib:
             plan = getattr(self.lib, f"{prefix}_plan")
             model_hash = getattr(self.lib, f"{prefix}_model_hash")
             preview = getattr(self.lib, f"{prefix}_preview")
+            dims = getattr(self.lib, f"{prefix}_dims")
         except (OSError, AttributeError) as e:
             raise EcogearError(f"{path}: not an ecogear controller ({e})") from None
         fp = ctypes.POINTER(ctypes.c_float)
@@ -39,6 +40,11 @@ class CLib:
         for f in (model_hash, preview):
             f.argtypes = []
             f.restype = ctypes.c_char_p
+        dims.argtypes = [ctypes.POINTER(ctypes.c_int32)]
+        dims.restype = None
+        d = (ctypes.c_int32 * 3)()
+        dims(d)
+        self.horizon, self.num_gears, self.num_inputs = int(d[0]), int(d[1]), int(d[2])
         self._step, self._plan = step, plan
         self.model_hash = model_hash().decode()
         self.preview = json.loads(preview().decode())
@@ -57,9 +63,14 @@ class CLib:
     def has_predictor(self) -> bool:
         return self._step_measured is not None
 
-    @staticmethod
-    def _f32(a: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(a, dtype=np.float32)
+    def _f32(self, a: np.ndarray) -> np.ndarray:
+        """A float32 copy of a window, checked to be the routine's horizon long (the C reads
+        exactly that many values through the pointer)."""
+        out = np.ascontiguousarray(a, dtype=np.float32)
+        if out.shape != (self.horizon,):
+            raise EcogearError(f"{self.path}: expects windows of {self.horizon} steps, got "
+                               f"shape {list(out.shape)}")
+        return out
 
     def step(self, speed: np.ndarray, accel: np.ndarray, gear: int) -> tuple[int, int]:
         """(status, next gear)."""
@@ -69,10 +80,9 @@ class CLib:
         st = self._step(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gear, ctypes.byref(out))
         return int(st), int(out.value)
 
-    def predict(self, speed_now: float, accel_last: float,
-                n: int) -> tuple[int, np.ndarray, np.ndarray]:
+    def predict(self, speed_now: float, accel_last: float) -> tuple[int, np.ndarray, np.ndarray]:
         """(status, speed, accel) of the routine's predictor."""
-        s, a = np.zeros(n, np.float32), np.zeros(n, np.float32)
+        s, a = np.zeros(self.horizon, np.float32), np.zeros(self.horizon, np.float32)
         fp = ctypes.POINTER(ctypes.c_float)
         st = self._predict(speed_now, accel_last, s.ctypes.data_as(fp), a.ctypes.data_as(fp))
         return int(st), s, a
@@ -82,9 +92,9 @@ class CLib:
         st = self._step_measured(speed_now, accel_last, gear, ctypes.byref(out))
         return int(st), int(out.value)
 
-    def plan(self, speed: np.ndarray, accel: np.ndarray, gear: int, n: int,
-             g: int) -> tuple[int, np.ndarray]:
+    def plan(self, speed: np.ndarray, accel: np.ndarray, gear: int) -> tuple[int, np.ndarray]:
         s, a = self._f32(speed), self._f32(accel)
+        n, g = self.horizon, self.num_gears
         scores = np.zeros(n * g, np.float32)
         fp = ctypes.POINTER(ctypes.c_float)
         st = self._plan(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gear,

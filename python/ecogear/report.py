@@ -40,17 +40,18 @@ def cycle_rows(cycle: dict[str, Any]) -> list[list[str]]:
         rows.append([
             name, f"{r['energy_kwh']:.4f}", f"{r['objective_kwh']:.4f}", vs_dp, saving, saving_t,
             differs,
-            str(r["shifts"]), str(r["infeasible_steps"]),
+            str(r["shifts"]), str(r["infeasible_steps"]), str(r["dwell_overrides"]),
             f"{r['solve_ms']['mean']:.3f}", f"{r['solve_ms']['max']:.3f}",
         ])
     rows.append(["full-cycle optimum", "-", f"{cycle['full_cycle_optimum_kwh']:.4f}",
                  f"{100 * (cycle['full_cycle_optimum_kwh'] - dp) / dp:+.3f}" if dp else "-",
-                 "-", "-", "-", "-", "-", "-", "-"])
+                 "-", "-", "-", "-", "-", "-", "-", "-"])
     return rows
 
 
 HEADER = ["method", "energy kWh", "objective kWh", "vs dp %", "saving vs rule %",
-          "saving vs rule-tuned %", "steps != dp %", "shifts", "infeasible", "solve mean ms",
+          "saving vs rule-tuned %", "steps != dp %", "shifts", "infeasible", "dwell overrides",
+          "solve mean ms",
           "solve worst ms"]
 
 

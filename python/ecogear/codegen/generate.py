@@ -37,7 +37,12 @@ from ..resources import runtime_dir, templates_dir
 from ..vehicle import Vehicle
 from .ir import GraphIR, blocked, pad, padded, read_graph
 
+# Self-test bound on a logit: TOL_LOGIT plus what an error of TOL_HIDDEN in every last hidden
+# activation can move it, ||W_out[r]||_1 * TOL_HIDDEN (a tanh output's float32 error is
+# 4.2e-7; TOL_HIDDEN leaves room for the rounding of the layers before it). So a model with
+# large output weights (logits of +-22 with 3 gears) cannot fail a correct build.
 TOL_LOGIT = 1e-5
+TOL_HIDDEN = 2e-6
 TOL_MARGIN = 1e-5
 GOLDEN_WINDOWS = 48
 BENCH_WINDOWS = 256
@@ -147,6 +152,7 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "version": __version__, "weights_hash": manifest["weights_sha256"],
         "config_hash": manifest["config_sha256"], "command": command,
         "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
+        "num_inputs": ir.num_inputs,
         "dt": dlit(pr.dt_s), "hidden": hidden, "last_in": last_in,
         "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
         "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
@@ -164,7 +170,10 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "torque_scale": dlit(vehicle.motor.poly.torque_scale),
         "speed_scale": dlit(vehicle.motor.poly.speed_scale),
         "shift_cost": dlit(costs.shift_cost_j), "dwell": costs.dwell_steps,
-        "tol_logit": format(TOL_LOGIT, "g"), "tol_margin": format(TOL_MARGIN, "g"),
+        "tol_logit": format(TOL_LOGIT, "g"), "tol_hidden": format(TOL_HIDDEN, "g"),
+        "tol_margin": format(TOL_MARGIN, "g"),
+        "tol_rows": ", ".join(lit(TOL_LOGIT + TOL_HIDDEN * float(np.abs(row).sum()))
+                              for row in last.weight),
     }
 
 
@@ -242,8 +251,31 @@ def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str,
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in FILES.items()}
     for f in runtime_dir().glob("*.h"):
         out[f"runtime/{f.name}"] = f.read_text(encoding="utf-8")
-    stamp = hashlib.sha256(json.dumps(sorted(out.items())).encode()).hexdigest()
-    return out, {"prefix": p, "inputs_sha256": stamp, "weights_sha256": ctx["weights_hash"]}
+    return out, {"prefix": p, "inputs_sha256": inputs_digest(manifest, p),
+                 "weights_sha256": ctx["weights_hash"]}
+
+
+# Left out of the reuse stamp (as acados keeps a list of fields out of its hash): the
+# generator command line and the output path are provenance only, so `--out gen` and an
+# absolute path, or reordered arguments, are the same generation.
+NOT_HASHED = ("command", "out")
+
+
+def inputs_digest(manifest: dict, prefix: str) -> str:
+    """SHA-256 of everything the generated files depend on: the manifest (weights, config,
+    preview, margin, file hashes), the prefix, the ecogear version, and the templates, C
+    runtime and bundled cycles (golden and benchmark windows) as shipped."""
+    from importlib import resources
+
+    h = hashlib.sha256()
+    h.update(json.dumps({"manifest": manifest, "prefix": prefix, "version": __version__},
+                        sort_keys=True).encode())
+    cycles = Path(str(resources.files("ecogear") / "data" / "cycles"))
+    for folder in (templates_dir(), runtime_dir(), cycles):
+        for f in sorted(folder.iterdir()):
+            if f.is_file() and not f.name.endswith((".py", ".pyc")):
+                h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
 
 
 def _run(cmd: list[str]) -> None:

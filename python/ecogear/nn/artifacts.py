@@ -136,3 +136,37 @@ def load_onnx(model_dir: str | Path) -> tuple[onnx.ModelProto, dict]:
     except Exception as e:  # onnx raises several types for a damaged file
         raise EcogearError(f"{path}: not a valid ONNX model: {str(e).splitlines()[0]}") from None
     return model, manifest
+
+
+# The fields that make a model's problem: a model only runs on a config that agrees on them.
+_MATCHED = {"vehicle": None, "motor": None, "problem": ("horizon", "dt_s")}
+
+
+def config_mismatches(manifest: dict, cfg: Config) -> list[str]:
+    """`section.field (model X, config Y)` for every field of the vehicle, the motor and the
+    problem's horizon and step on which the model's config and `cfg` differ. A user motor map
+    is compared by content (the model folder keeps its own copy)."""
+    model_cfg, now = manifest["config"], cfg.to_dict()
+    out = []
+    for section, keys in _MATCHED.items():
+        for key in keys or model_cfg[section]:
+            a, b = model_cfg[section].get(key), now[section].get(key)
+            if section == "motor" and key == "map_csv":
+                if bool(a) != bool(b):
+                    out.append(f"motor.map_csv (model {'a map' if a else 'none'}, config "
+                               f"{b or 'none'})")
+                elif a and manifest["files"].get(MOTOR_MAP) != _sha256(
+                        Path(cfg.base_dir) / b):
+                    out.append(f"motor.map_csv (model's copy differs from {b})")
+                continue
+            a, b = (list(v) if isinstance(v, list | tuple) else v for v in (a, b))
+            if a != b:
+                out.append(f"{section}.{key} (model {a!r}, config {b!r})")
+    return out
+
+
+def check_matches(model_dir: str | Path, manifest: dict, cfg: Config) -> None:
+    diff = config_mismatches(manifest, cfg)
+    if diff:
+        raise EcogearError(f"{model_dir}: trained for another vehicle or problem than the "
+                           f"config: {'; '.join(diff)}")

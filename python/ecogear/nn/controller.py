@@ -10,7 +10,7 @@ import torch
 
 from ..problem import Window
 from ..vehicle import Vehicle
-from .artifacts import load_model
+from .artifacts import check_matches, load_model
 from .features import single
 from .model import GearNet
 
@@ -42,11 +42,7 @@ class NNController:
     @classmethod
     def from_dir(cls, model_dir: str, vehicle: Vehicle) -> NNController:
         net, manifest = load_model(model_dir)
-        if net.spec.num_gears != vehicle.num_gears:
-            from ..errors import EcogearError
-
-            raise EcogearError(f"{model_dir}: model has {net.spec.num_gears} gears, "
-                               f"config has {vehicle.num_gears}")
+        check_matches(model_dir, manifest, vehicle.cfg)
         return cls(net, float(manifest["controller"]["shift_margin"]))
 
     def first_logits(self, window: Window, gear: int) -> np.ndarray:
