@@ -15,9 +15,11 @@
  *
  * Floating point: the NEON dense path multiply-accumulates by scalar (VMLA, not fused:
  * ARMv7 has no by-lane VFMA); the NEON tanh and dot product use VFMA; NEON on ARMv7 flushes
- * denormals to zero. The scalar path is written as a*b+c; GCC contracts it to FMA where the
- * target has one (ARM VFPv4) and not on x86-64 without -mfma. Tests bound the difference
- * from PyTorch on each path.
+ * denormals to zero. The scalar path is written as a*b+c. Under ISO C (-std=c99, as the
+ * generated CMake project builds: C_EXTENSIONS OFF) GCC does not contract it: ARM VFPv4 gets
+ * the non-fused VMLA.F32, which rounds like a multiply then an add. In GNU modes
+ * (-std=gnu99, GCC's default) it contracts to VFMA on VFPv4; never on x86-64 without -mfma.
+ * Tests bound the difference from PyTorch on each path.
  */
 #ifndef ECOGEAR_KERNELS_H
 #define ECOGEAR_KERNELS_H

@@ -23,20 +23,30 @@ def bench(trained_model, tmp_path_factory):
 
 
 def test_bench_json_has_every_method(bench):
-    _, res, _ = bench
+    """Every method measured on the same windows; the deterministic counts are what a second
+    measurement gives; the ratios are the medians' ratios."""
+    from ecogear.bench.native import callgrind_per_call, qemu_per_call
+
+    tmp, res, _ = bench
     assert set(res["methods"]) == set(METHODS)
-    assert res["windows"] == 255
-    for name, m in res["methods"].items():
-        if name == "c_arm":
-            continue
-        s = m["ns_per_call"]
-        assert 0 < s["min"] <= s["median"] <= s["p99"] <= s["max"], (name, s)
+    assert res["windows"] == 255 and res["methods"]["bonmin"]["windows"] == 60
     host = res["methods"]["c_host"]
-    assert host["cold_ns_per_call"]["median"] > 0 and host["flags"]
-    assert host["x86_instructions_per_call"] > 1000
-    assert res["methods"]["bonmin"]["windows"] == 60
-    assert res["ratio_to_c_host_median"]["c_host"] == 1.0
-    assert res["paper"]["bonmin_desktop_ms"]["mean"] == 229.0
+    work = tmp / "work"
+    assert callgrind_per_call(work / "c_host" / "build" / "ecogear_bench") == \
+        host["x86_instructions_per_call"]
+    assert qemu_per_call(work / "c_arm" / "build" / "ecogear_bench") == \
+        res["methods"]["c_arm"]["instructions_per_call"]
+    assert qemu_per_call(work / "c_arm" / "build" / "ecogear_dp_bench") == \
+        res["methods"]["dp_c"]["arm_instructions_per_call"]
+    med = {k: v["ns_per_call"]["median"] for k, v in res["methods"].items()
+           if "ns_per_call" in v}
+    ratios = res["ratio_to_c_host_median"]
+    assert set(ratios) == set(med)
+    for a in med:
+        for b in med:
+            assert ratios[a] / ratios[b] == pytest.approx(med[a] / med[b], rel=1e-12)
+    # a cold cache costs more than a warm one
+    assert host["cold_ns_per_call"]["median"] > host["ns_per_call"]["median"]
 
 
 def test_arm_counts_agree_and_barely_vary_across_windows(bench):

@@ -117,28 +117,24 @@ def test_same_seed_same_weights():
     assert not torch.equal(a.mlp[0].weight, c.mlp[0].weight)
 
 
-def test_short_training_beats_always_top_gear(trained):
+def test_short_training_beats_the_shift_schedule(trained):
+    """Even 60 epochs drive NEDC and UDDS in closed loop better than the default shift
+    schedule (rule: +0.21 % and +1.53 % above the exact MPC); a broken training does not."""
     from ecogear.cycles import load_cycle
     from ecogear.nn.controller import NNController
     from ecogear.problem import CycleProblem, costs_from
     from ecogear.sim import simulate
+    from ecogear.solvers.rules import RuleController, RuleParams
     from ecogear.vehicle import Vehicle
 
     cfg = load_config()
     vehicle, costs = Vehicle(cfg), costs_from(cfg)
-    net, _ = load_model(trained)
+    net, manifest = load_model(trained)
+    rule = RuleController(vehicle, RuleParams.from_config(cfg.rules))
     for name in ("nedc", "udds"):
         p = CycleProblem(load_cycle(name), vehicle, 8)
-        nn = simulate(p, NNController(net), costs)
-
-        class Top:
-            name = "top"
-
-            def decide(self, w, gear, held):
-                return 1
-
-        top = simulate(p, Top(), costs)
-        assert nn.objective_j < top.objective_j
+        nn = simulate(p, NNController(net, manifest["controller"]["shift_margin"]), costs)
+        assert nn.objective_j < simulate(p, rule, costs).objective_j, name
         assert nn.disallowed_steps == 0
 
 

@@ -1,7 +1,9 @@
 """The runtime tanh against the true tanh.
 - x86-64: the scalar path, exhaustively against torch.tanh over every non-negative float32
-  below 10.0 (1.09e9 inputs; both are exactly odd, and from 9.0 on both are 1.0f), plus the
-  special values; the SSE2 path must give bit-identical results on every one of them.
+  below 10.0 (1.09e9 inputs); on each negative one it must give exactly minus the positive
+  result (so the bound covers all 2.2e9 finite floats below 10 in magnitude); from 10.0 to
+  inf it is exactly 1.0 (every 4096th float32 checked), as torch.tanh; plus the special
+  values. The SSE2 path must give bit-identical results on every non-negative one.
 - ARM: the NEON path under qemu-arm -cpu cortex-a15, on every 17th float32 of [0, 10) and
   their negatives (1.3e8 inputs, 50 s), against double-precision tanh."""
 
@@ -61,6 +63,10 @@ def test_tanh_exhaustive_error_bound(tmp_path):
         vec[len(x): n16] = 0.0
         lib.tanh_inplace(vec.ctypes.data_as(fp), n16)
         assert np.array_equal(vec[: len(x)].view(np.uint32), out.view(np.uint32)), start
+        # the negatives: exactly odd, bit for bit, so the bound below holds for them too
+        neg = np.empty_like(out)
+        lib.tanh_array((-x).ctypes.data_as(fp), neg.ctypes.data_as(fp), len(x))
+        assert np.array_equal(neg.view(np.uint32), (-out).view(np.uint32)), start
         ref = torch.tanh(torch.from_numpy(x)).numpy()
         err = np.abs(out.astype(np.float64) - ref.astype(np.float64))
         i = int(np.argmax(err))
@@ -69,6 +75,13 @@ def test_tanh_exhaustive_error_bound(tmp_path):
         assert np.all(out <= 1.0) and np.all(out >= 0.0)
     print(f"tanh max abs error {worst:.3g} at x={worst_x!r}")
     assert worst <= MAX_ABS_ERROR
+    # [10, inf] (every 4096th float32, and inf) is 1.0 exactly, as torch.tanh gives
+    bits = np.arange(end, 0x7F800001, 4096, dtype=np.uint32)
+    bits[-1] = 0x7F800000
+    x = bits.view(np.float32)
+    out = np.empty_like(x)
+    lib.tanh_array(x.ctypes.data_as(fp), out.ctypes.data_as(fp), len(x))
+    assert np.all(out == 1.0) and np.all(torch.tanh(torch.from_numpy(x)).numpy() == 1.0)
 
 
 def test_tanh_special_values(tmp_path):
@@ -77,10 +90,12 @@ def test_tanh_special_values(tmp_path):
                   np.nan], np.float32)
     y = np.empty_like(x)
     lib.tanh_array(x.ctypes.data_as(fp), y.ctypes.data_as(fp), len(x))
-    assert y[:11].tolist() == [0.0, 0.0, 1e-30, -1e-30, float(np.float32(1e-45)), 1.0, -1.0,
-                               1.0, -1.0, 1.0, -1.0] or np.allclose(y[:11], [0, 0, 1e-30, -1e-30,
-                                                                              1e-45, 1, -1, 1, -1,
-                                                                              1, -1], atol=1e-7)
+    # signed zeros keep their sign; tiny inputs are returned to within 1 ulp (tanh x = x
+    # there); large ones saturate exactly
+    assert y[0].view(np.uint32) == 0 and y[1].view(np.uint32) == 0x80000000
+    tiny = x[2:5]
+    assert np.all(np.abs(y[2:5].view(np.int32) - tiny.view(np.int32)) <= 1), y[2:5]
+    assert y[5:11].tolist() == [1.0, -1.0, 1.0, -1.0, 1.0, -1.0]
     assert np.isnan(y[11])
     # exactly odd
     xs = np.linspace(-9, 9, 10001, dtype=np.float32)

@@ -19,6 +19,9 @@ from .config import MotorConfig
 from .errors import EcogearError
 
 RPM = math.pi / 30.0  # rad/s per rpm
+# Below this motor speed the constant-power branch of the envelope is evaluated at it (no
+# division by zero at standstill). Shared with the generated C (step_model.c.j2).
+SPEED_FLOOR_RAD_S = 1e-9
 
 
 @dataclass(frozen=True)
@@ -72,7 +75,7 @@ class Motor:
 
     def max_torque(self, speed_rad_s: np.ndarray) -> np.ndarray:
         """Envelope: peak torque up to base speed, then constant power."""
-        w = np.maximum(np.asarray(speed_rad_s, dtype=float), 1e-9)
+        w = np.maximum(np.asarray(speed_rad_s, dtype=float), SPEED_FLOOR_RAD_S)
         return np.minimum(self.peak_torque, self.peak_power / w)
 
     def power(self, torque_nm: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:
@@ -100,7 +103,7 @@ def generate_map(cfg: MotorConfig, n_torque: int = 41, n_speed: int = 49) -> Mot
     wmax = cfg.max_speed_rpm * RPM
     w = np.linspace(0.0, wmax, n_speed)
     frac = np.linspace(-1.0, 1.0, n_torque)
-    tmax = np.minimum(cfg.peak_torque_nm, cfg.peak_power_w / np.maximum(w, 1e-9))
+    tmax = np.minimum(cfg.peak_torque_nm, cfg.peak_power_w / np.maximum(w, SPEED_FLOOR_RAD_S))
     T = frac[:, None] * tmax[None, :]
     W = np.broadcast_to(w[None, :], T.shape)
     P = T * W + loss_model_w(cfg, T, W)

@@ -21,7 +21,10 @@ import numpy as np
 from .config import Config
 from .motor import Motor
 
+# Below this mid-step speed, with no acceleration, the car stands and the brakes hold it.
 STANDSTILL_MPS = 1e-3
+# Relative slack on the motor's speed limit and torque envelope (rounding, not physics).
+LIMIT_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -97,8 +100,8 @@ class Vehicle:
         eta = cv.transmission_efficiency
         t_req = np.where(tw >= 0, tw / (self.ratios * eta), tw * eta / self.ratios)
         t_max = self.motor.max_torque(w)
-        speed_ok = w_peak <= self.motor.max_speed * (1 + 1e-9)
-        torque_ok = t_req <= t_max * (1 + 1e-9)
+        speed_ok = w_peak <= self.motor.max_speed * (1 + LIMIT_TOL)
+        torque_ok = t_req <= t_max * (1 + LIMIT_TOL)
         feasible = speed_ok & torque_ok
         # Regeneration down to the envelope; the friction brake takes the rest.
         torque = np.clip(t_req, -t_max, t_max)

@@ -57,7 +57,7 @@ def _trace(exe: Path, args: list[str], dfilter: str | None = None,
     streamed through a FIFO so nothing large touches disk."""
     extra = ["-dfilter", dfilter] if dfilter else []
     with tempfile.TemporaryDirectory() as tmp, \
-            (open(stdin, "rb") if stdin is not None  # noqa: SIM115
+            (open(stdin, "rb") if stdin is not None
              else contextlib.nullcontext(subprocess.DEVNULL)) as src:
         fifo = Path(tmp) / "exec.fifo"
         os.mkfifo(fifo)

@@ -27,6 +27,7 @@ from ..atomic import umask
 from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, load_cycle
 from ..errors import EcogearError
+from ..motor import SPEED_FLOOR_RAD_S
 from ..nn.artifacts import load_net, load_onnx
 from ..nn.controller import shielded_argmax, with_margin
 from ..nn.features import window_features
@@ -34,7 +35,7 @@ from ..nn.model import GearNet
 from ..preview import preview_from
 from ..problem import CycleProblem, costs_from
 from ..resources import runtime_dir, templates_dir
-from ..vehicle import Vehicle
+from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
 from .ir import GraphIR, blocked, pad, padded, read_graph
 
 # Self-test bound on a logit: TOL_LOGIT plus what an error of TOL_HIDDEN in every last hidden
@@ -157,8 +158,13 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
         "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
         "b_out_text": lits(last.bias),
+        "b_first_text": [", ".join(lit(v) for v in with_margin(last.bias[:g], cur, margin))
+                         for cur in range(g)],
         "top_speed": lit(vehicle.top_speed_mps),
-        "max_accel": lit(cfg.codegen.max_accel_mps2),
+        # constants the Python model and the C step model share (one source: ecogear)
+        "standstill": dlit(STANDSTILL_MPS), "limit_tol": dlit(LIMIT_TOL),
+        "speed_floor": dlit(SPEED_FLOOR_RAD_S),
+        "max_accel": lit(cfg.codegen.max_accel_mps2),  # the input guard (config)
         "delta_m": dlit(v.rotating_mass_factor * v.mass_kg), "aero": dlit(v.aero_coeff_kg_per_m),
         "road": dlit(v.mass_kg * v.gravity_mps2 * v.rolling_resistance),
         "wheel_r": dlit(v.wheel_radius_m), "eta": dlit(v.transmission_efficiency),

@@ -133,7 +133,7 @@ def load_onnx(model_dir: str | Path) -> tuple[onnx.ModelProto, dict]:
     try:
         model = onnx.load(str(path))
         onnx.checker.check_model(model)
-    except Exception as e:  # onnx raises several types for a damaged file
+    except Exception as e:  # noqa: BLE001 - onnx raises several types for a damaged file
         raise EcogearError(f"{path}: not a valid ONNX model: {str(e).splitlines()[0]}") from None
     return model, manifest
 
