@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Tests that need one of these train a model or build C: they are the slow lane. Develop with
 # `pytest -m "not slow"`; CI runs everything.
 SLOW_FIXTURES = {"trained_model", "host", "arm", "decay_model", "decay_host", "decay_arm",
-                 "bench"}
+                 "grade_model", "grade_host", "grade_arm", "bench"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -126,3 +126,27 @@ def decay_arm(decay_model, tmp_path_factory):
     for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
         assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
     return _generate(decay_model, tmp_path_factory, "arm")
+
+
+@pytest.fixture(scope="session")
+def grade_model(tmp_path_factory):
+    """A short training with the grade input (training.use_grade = true)."""
+    out = tmp_path_factory.mktemp("grade_model")
+    cfg = out.parent / "grade.toml"
+    cfg.write_text("[training]\nuse_grade = true\n")
+    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="session")
+def grade_host(grade_model, tmp_path_factory):
+    return _generate(grade_model, tmp_path_factory, "host")
+
+
+@pytest.fixture(scope="session")
+def grade_arm(grade_model, tmp_path_factory):
+    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
+        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+    return _generate(grade_model, tmp_path_factory, "arm")

@@ -34,10 +34,12 @@ def test_bench_json_has_every_method(bench):
     work = tmp / "work"
     assert callgrind_per_call(work / "c_host" / "build" / "ecogear_bench") == \
         host["x86_instructions_per_call"]
-    assert qemu_per_call(work / "c_arm" / "build" / "ecogear_bench") == \
-        res["methods"]["c_arm"]["instructions_per_call"]
-    assert qemu_per_call(work / "c_arm" / "build" / "ecogear_dp_bench") == \
-        res["methods"]["dp_c"]["arm_instructions_per_call"]
+    # qemu's differenced count repeats to within 0.1 instruction per call (measured: 0.09;
+    # the program's start-up differs by a few instructions from run to run)
+    assert abs(qemu_per_call(work / "c_arm" / "build" / "ecogear_bench")
+               - res["methods"]["c_arm"]["instructions_per_call"]) <= 0.5
+    assert abs(qemu_per_call(work / "c_arm" / "build" / "ecogear_dp_bench")
+               - res["methods"]["dp_c"]["arm_instructions_per_call"]) <= 0.5
     med = {k: v["ns_per_call"]["median"] for k, v in res["methods"].items()
            if "ns_per_call" in v}
     ratios = res["ratio_to_c_host_median"]

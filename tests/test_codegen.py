@@ -289,10 +289,19 @@ def test_generated_cmake_files_start_with_one_comment_marker(host):
 def test_plain_compiler_command_line_from_readme(arm, tmp_path):
     (tmp_path / "main.c").write_text(CONSUMER_MAIN)
     exe = tmp_path / "ecu"
+    subprocess.run(["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
+                    "-mcpu=cortex-a15", "-mfpu=neon-vfpv4", "-mfloat-abi=hard", f"-I{arm}",
+                    f"-I{arm / 'runtime'}", "-c", str(arm / "ecogear_controller.c"),
+                    str(arm / "ecogear_weights.c")], check=True, cwd=tmp_path)
+    # the controller's objects need nothing from libm (the shield's sqrt is an instruction)
+    nm = subprocess.run(["arm-linux-gnueabihf-nm", "-u", "ecogear_controller.o",
+                         "ecogear_weights.o"], capture_output=True, text=True, check=True,
+                        cwd=tmp_path)
+    assert "sqrt" not in nm.stdout, nm.stdout
     subprocess.run(["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-mcpu=cortex-a15",
-                    "-mfpu=neon-vfpv4", "-mfloat-abi=hard", f"-I{arm}", f"-I{arm / 'runtime'}",
-                    str(arm / "ecogear_controller.c"), str(arm / "ecogear_weights.c"),
-                    str(tmp_path / "main.c"), "-static", "-o", str(exe)], check=True)
+                    "-mfpu=neon-vfpv4", "-mfloat-abi=hard", f"-I{arm}", "ecogear_controller.o",
+                    "ecogear_weights.o", str(tmp_path / "main.c"), "-static", "-o", str(exe)],
+                   check=True, cwd=tmp_path)
     r = subprocess.run(QEMU + [str(exe)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
 
@@ -312,15 +321,3 @@ def test_portable_scalar_path_passes_the_selftest(target, host, arm, tmp_path):
     r = subprocess.run((QEMU if target == "arm" else []) + exe, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0 and "0 failures" in r.stdout, r.stdout
-
-
-def test_grade_input_model_is_refused(tmp_path):
-    cfg = tmp_path / "grade.toml"
-    cfg.write_text("[training]\nuse_grade = true\nepochs = 1\n")
-    model = tmp_path / "m"
-    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(model), "--no-progress")
-    assert r.returncode == 0, r.stderr
-    out = tmp_path / "o"
-    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out))
-    assert r.returncode == 2 and "grade input are not supported" in r.stderr, r.stderr
-    assert not out.exists()

@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from .conftest import run_cli
 
 
@@ -48,3 +50,11 @@ def test_eval_plot_dir_is_a_file(tmp_path):
     f.write_text("x")
     r = run_cli("ecogear-eval", "--controller", "rule", "--plot", str(f))
     assert r.returncode == 2 and "exists and is not a folder" in r.stderr
+
+
+def test_gaps_count_worse_as_positive_when_the_objective_is_negative():
+    """On a long descent the car regenerates more than it uses: -2 kWh is worse than -3."""
+    from ecogear.evaluate import pct_above
+
+    assert pct_above(-2.0, -3.0) == pytest.approx(100 / 3)
+    assert pct_above(3.0, 2.0) == pytest.approx(50.0)

@@ -41,6 +41,7 @@ _EUDC = [
 ]
 
 BUNDLED = ("nedc", "wltc3b", "udds")
+MAX_GRADE = 0.5  # rise over run (27 degrees): beyond it a cycle or a C input is refused
 
 
 @dataclass(frozen=True)
@@ -133,8 +134,9 @@ def parse_cycle_csv(path: Path, dt: float, name: str | None = None) -> Cycle:
             raise EcogearError(f"{path}: line {lineno}: non-finite value (NaN or Inf)")
         if vi < 0:
             raise EcogearError(f"{path}: line {lineno}: negative speed {row[col[speed_col]]}")
-        if abs(gi) > 0.5:
-            raise EcogearError(f"{path}: line {lineno}: grade {gi} beyond +-0.5 (rise over run)")
+        if abs(gi) > MAX_GRADE:
+            raise EcogearError(f"{path}: line {lineno}: grade {gi} beyond +-{MAX_GRADE} "
+                               "(rise over run)")
         if t and ti <= t[-1]:
             raise EcogearError(f"{path}: line {lineno}: time {ti} does not increase")
         t.append(ti)

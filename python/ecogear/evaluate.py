@@ -84,6 +84,12 @@ def evaluate(
     return out
 
 
+def pct_above(value: float, ref: float) -> float:
+    """How far value lies above ref, in percent of |ref|: on a long descent the objective
+    is negative (net regeneration), and more is still worse."""
+    return 100.0 * (value - ref) / abs(ref)
+
+
 def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs,
                 perfect_dp_j: float) -> dict[str, Any]:
     entry: dict[str, Any] = {
@@ -96,12 +102,12 @@ def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs,
     by = {r.controller: r for r in runs}
     for r in runs:
         e = entry["controllers"][r.controller]
-        e["gap_to_perfect_dp_pct"] = 100 * (r.objective_j - perfect_dp_j) / perfect_dp_j
+        e["gap_to_perfect_dp_pct"] = pct_above(r.objective_j, perfect_dp_j)
         if "dp" in by and r.controller != "dp":
-            e["gap_to_dp_pct"] = 100 * (r.objective_j - by["dp"].objective_j) / by["dp"].objective_j
+            e["gap_to_dp_pct"] = pct_above(r.objective_j, by["dp"].objective_j)
             e["differs_from_dp"] = float(np.mean(r.gears != by["dp"].gears))
         for base in ("rule", "rule-tuned"):
             if base in by and r.controller != base:
-                e[f"saving_vs_{base.replace('-', '_')}_pct"] = (
-                    100 * (by[base].energy_j - r.energy_j) / by[base].energy_j)
+                e[f"saving_vs_{base.replace('-', '_')}_pct"] = -pct_above(r.energy_j,
+                                                                          by[base].energy_j)
     return entry

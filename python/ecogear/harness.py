@@ -25,17 +25,17 @@ class CLib:
         try:
             # RTLD_LOCAL and a fresh handle per path: two controllers never share symbols.
             self.lib = ctypes.CDLL(str(path.resolve()), mode=ctypes.RTLD_LOCAL)
-            step = getattr(self.lib, f"{prefix}_step")
-            plan = getattr(self.lib, f"{prefix}_plan")
+            step = getattr(self.lib, f"{prefix}_step_graded")
+            plan = getattr(self.lib, f"{prefix}_plan_graded")
             model_hash = getattr(self.lib, f"{prefix}_model_hash")
             preview = getattr(self.lib, f"{prefix}_preview")
             dims = getattr(self.lib, f"{prefix}_dims")
         except (OSError, AttributeError) as e:
             raise EcogearError(f"{path}: not an ecogear controller ({e})") from None
         fp = ctypes.POINTER(ctypes.c_float)
-        step.argtypes = [fp, fp, ctypes.c_int32, ctypes.POINTER(ctypes.c_int32)]
+        step.argtypes = [fp, fp, fp, ctypes.c_int32, ctypes.POINTER(ctypes.c_int32)]
         step.restype = ctypes.c_int
-        plan.argtypes = [fp, fp, ctypes.c_int32, fp]
+        plan.argtypes = [fp, fp, fp, ctypes.c_int32, fp]
         plan.restype = ctypes.c_int
         for f in (model_hash, preview):
             f.argtypes = []
@@ -55,7 +55,7 @@ class CLib:
         if self._predict is not None and self._step_measured is not None:
             self._predict.argtypes = [ctypes.c_float, ctypes.c_float, fp, fp]
             self._predict.restype = ctypes.c_int
-            self._step_measured.argtypes = [ctypes.c_float, ctypes.c_float, ctypes.c_int32,
+            self._step_measured.argtypes = [ctypes.c_float, ctypes.c_float, fp, ctypes.c_int32,
                                             ctypes.POINTER(ctypes.c_int32)]
             self._step_measured.restype = ctypes.c_int
 
@@ -72,12 +72,17 @@ class CLib:
                                f"shape {list(out.shape)}")
         return out
 
-    def step(self, speed: np.ndarray, accel: np.ndarray, gear: int) -> tuple[int, int]:
-        """(status, next gear)."""
-        s, a = self._f32(speed), self._f32(accel)
+    def _grade(self, grade: np.ndarray | None) -> np.ndarray:
+        return np.zeros(self.horizon, np.float32) if grade is None else self._f32(grade)
+
+    def step(self, speed: np.ndarray, accel: np.ndarray, gear: int,
+             grade: np.ndarray | None = None) -> tuple[int, int]:
+        """(status, next gear) of PREFIX_step_graded (grade None: a flat road)."""
+        s, a, g = self._f32(speed), self._f32(accel), self._grade(grade)
         out = ctypes.c_int32(-99)
         fp = ctypes.POINTER(ctypes.c_float)
-        st = self._step(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gear, ctypes.byref(out))
+        st = self._step(s.ctypes.data_as(fp), a.ctypes.data_as(fp), g.ctypes.data_as(fp), gear,
+                        ctypes.byref(out))
         return int(st), int(out.value)
 
     def predict(self, speed_now: float, accel_last: float) -> tuple[int, np.ndarray, np.ndarray]:
@@ -87,17 +92,22 @@ class CLib:
         st = self._predict(speed_now, accel_last, s.ctypes.data_as(fp), a.ctypes.data_as(fp))
         return int(st), s, a
 
-    def step_measured(self, speed_now: float, accel_last: float, gear: int) -> tuple[int, int]:
+    def step_measured(self, speed_now: float, accel_last: float, gear: int,
+                      grade: np.ndarray | None = None) -> tuple[int, int]:
+        g = self._grade(grade)
         out = ctypes.c_int32(-99)
-        st = self._step_measured(speed_now, accel_last, gear, ctypes.byref(out))
+        st = self._step_measured(speed_now, accel_last,
+                                 g.ctypes.data_as(ctypes.POINTER(ctypes.c_float)), gear,
+                                 ctypes.byref(out))
         return int(st), int(out.value)
 
-    def plan(self, speed: np.ndarray, accel: np.ndarray, gear: int) -> tuple[int, np.ndarray]:
-        s, a = self._f32(speed), self._f32(accel)
+    def plan(self, speed: np.ndarray, accel: np.ndarray, gear: int,
+             grade: np.ndarray | None = None) -> tuple[int, np.ndarray]:
+        s, a, gr = self._f32(speed), self._f32(accel), self._grade(grade)
         n, g = self.horizon, self.num_gears
         scores = np.zeros(n * g, np.float32)
         fp = ctypes.POINTER(ctypes.c_float)
-        st = self._plan(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gear,
+        st = self._plan(s.ctypes.data_as(fp), a.ctypes.data_as(fp), gr.ctypes.data_as(fp), gear,
                         scores.ctypes.data_as(fp))
         return int(st), scores.reshape(n, g)
 
@@ -116,9 +126,10 @@ class CController:
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
         if self.measured:
-            st, g = self.lib.step_measured(window.speed_now, window.accel_last, gear)
+            st, g = self.lib.step_measured(window.speed_now, window.accel_last, gear,
+                                           window.grade)
         else:
-            st, g = self.lib.step(window.speed_mps, window.accel_mps2, gear)
+            st, g = self.lib.step(window.speed_mps, window.accel_mps2, gear, window.grade)
         if st < 0:
             raise EcogearError(f"{self.lib.path}: step returned {STATUS.get(st, st)}")
         return g

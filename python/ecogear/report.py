@@ -44,7 +44,7 @@ def cycle_rows(cycle: dict[str, Any]) -> list[list[str]]:
             f"{r['solve_ms']['mean']:.3f}", f"{r['solve_ms']['max']:.3f}",
         ])
     rows.append(["full-cycle optimum", "-", f"{cycle['full_cycle_optimum_kwh']:.4f}",
-                 f"{100 * (cycle['full_cycle_optimum_kwh'] - dp) / dp:+.3f}" if dp else "-",
+                 f"{100 * (cycle['full_cycle_optimum_kwh'] - dp) / abs(dp):+.3f}" if dp else "-",
                  "-", "-", "-", "-", "-", "-", "-", "-"])
     return rows
 

@@ -9,7 +9,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .config import Config
-from .evaluate import evaluate
+from .evaluate import evaluate, pct_above
 from .solvers.rules import RuleParams
 
 # Controller names in the study: the DP fed the preview (certainty-equivalent MPC), the
@@ -44,7 +44,7 @@ def preview_study(cfg: Config, models: Mapping[str, str], cycles: Sequence[str],
             for k, v in trained["cycles"][name]["controllers"].items():
                 # savings against the rule of the other run
                 rule_kwh = ctrls["rule-tuned"]["energy_kwh"]
-                v["saving_vs_rule_tuned_pct"] = 100 * (rule_kwh - v["energy_kwh"]) / rule_kwh
+                v["saving_vs_rule_tuned_pct"] = -pct_above(v["energy_kwh"], rule_kwh)
                 ctrls[k] = v
         out[preview] = {"preview": base["preview"], "cycles": base["cycles"]}
     return {"previews": out, "rule_tuned_params": vars(tuned) if tuned else None}

@@ -67,9 +67,10 @@ class Vehicle:
     def wheel_force(self, speed: np.ndarray, accel: np.ndarray, grade: np.ndarray) -> np.ndarray:
         """F_t + F_b needed to follow (speed, accel) on a grade (rise over run), eq. (1)."""
         v = self.cfg.vehicle
-        alpha = np.arctan(grade)
+        # sin and cos of alpha = atan(grade), as the generated C computes them
+        root = np.sqrt(1.0 + grade * grade)
         moving = speed > STANDSTILL_MPS
-        road = v.mass_kg * v.gravity_mps2 * (np.sin(alpha) + v.rolling_resistance * np.cos(alpha))
+        road = v.mass_kg * v.gravity_mps2 * (grade / root + v.rolling_resistance * (1.0 / root))
         force = (
             v.rotating_mass_factor * v.mass_kg * accel
             + v.aero_coeff_kg_per_m * speed**2

@@ -26,9 +26,20 @@ static int in_range(const float *s, const float *a)
     return 1;
 }
 
+static int grades_in_range(const float *grade)
+{
+    int k;
+    for (k = 0; k < N; ++k) {
+        if (!(grade[k] >= -0.5f && grade[k] <= 0.5f)) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
-    float speed[N], accel[N], scores[N * G];
+    float speed[N], accel[N], grade[N], scores[N * G];
     int32_t gear = 0, next = -7;
     ecogear_status st;
     int k;
@@ -50,6 +61,16 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         if (st != ECOGEAR_HELD || next != gear) abort();
     } else if (!((st == ECOGEAR_OK || st == ECOGEAR_SHIELDED) && next >= 0 && next < G)) {
         abort();
+    }
+    if (size >= sizeof speed + sizeof accel + sizeof gear + sizeof grade) {
+        int32_t next_g = -7;
+        memcpy(grade, data + sizeof speed + sizeof accel + sizeof gear, sizeof grade);
+        st = ecogear_step_graded(speed, accel, grade, gear, &next_g);
+        if (!in_range(speed, accel) || !grades_in_range(grade)) {
+            if (st != ECOGEAR_HELD || next_g != gear) abort();
+        } else if (!((st == ECOGEAR_OK || st == ECOGEAR_SHIELDED) && next_g >= 0 && next_g < G)) {
+            abort();
+        }
     }
     st = ecogear_plan(speed, accel, gear, scores);
     if (st == ECOGEAR_OK) {

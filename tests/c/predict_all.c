@@ -34,6 +34,7 @@ static unsigned int bits(float f)
 int main(void)
 {
     float speed[N], accel[N];
+    const float flat[N] = { 0 };
     int gear, k, ok = 1;
     while (scanf("%d", &gear) == 1) {
         const float now = read_float(&ok), last = read_float(&ok);
@@ -48,7 +49,7 @@ int main(void)
         for (k = 0; k < N; ++k) {
             printf("%08x ", bits(accel[k]));
         }
-        st = ecogear_step_measured(now, last, (int32_t)gear, &next);
+        st = ecogear_step_measured(now, last, flat, (int32_t)gear, &next);
         printf("%d %d\n", (int)st, (int)next);
     }
     return 0;

@@ -88,23 +88,32 @@ def _symbols(nm: str, path: Path) -> list[tuple[int, int, str]]:
     return syms
 
 
-def controller_text_range(bench_exe: Path, lib: Path, prefix: str) -> tuple[int, int, int]:
-    """(start, end, entry of PREFIX_step) of the controller's code in the static benchmark."""
+def step_symbol(prefix: str, use_grade: bool) -> str:
+    """The routine the benchmark calls: a grade model has no flat-road PREFIX_step."""
+    return f"{prefix}_step_graded" if use_grade else f"{prefix}_step"
+
+
+def controller_text_range(bench_exe: Path, lib: Path, prefix: str,
+                          step: str | None = None) -> tuple[int, int, int]:
+    """(start, end, entry of the step routine) of the controller's code in the static
+    benchmark."""
+    step = step or f"{prefix}_step"
     own = {s[2] for s in _symbols("arm-linux-gnueabihf-nm", lib)}
     placed = [s for s in _symbols("arm-linux-gnueabihf-nm", bench_exe) if s[2] in own]
-    entry = [s[0] for s in placed if s[2] == f"{prefix}_step"]
+    entry = [s[0] for s in placed if s[2] == step]
     if not placed or not entry:
-        raise EcogearError(f"{bench_exe}: no {prefix}_step symbol")
+        raise EcogearError(f"{bench_exe}: no {step} symbol")
     # Thumb code: symbol values may carry the low bit; qemu logs even PCs.
     return (min(s[0] for s in placed) & ~1, max(s[0] + s[1] for s in placed), entry[0] & ~1)
 
 
 def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int,
-                    args: list[str] | None = None, stdin: Path | None = None) -> np.ndarray:
+                    args: list[str] | None = None, stdin: Path | None = None,
+                    step: str | None = None) -> np.ndarray:
     """Instructions executed inside the controller for each of `calls` consecutive calls of
     a static ARM program linking it (by default the benchmark: window i % W): the exec log
     is filtered to the controller's code and split at each entry of PREFIX_step."""
-    lo, hi, entry = controller_text_range(bench_exe, lib, prefix)
+    lo, hi, entry = controller_text_range(bench_exe, lib, prefix, step)
     args = [str(calls), "--count-only"] if args is None else args
     marker = f"/{entry:08x}/".encode()
     per_call: list[int] = []
@@ -136,7 +145,7 @@ def arm_sections(lib: Path) -> dict[str, int]:
     return sizes
 
 
-def max_stack(build_dir: Path, prefix: str) -> dict:
+def max_stack(build_dir: Path, prefix: str, step: str | None = None) -> dict:
     """Worst-case stack of PREFIX_step: the deepest path through GCC's call graph with frame
     sizes (-fcallgraph-info=su, the .ci file of the controller's object). Refuses dynamic
     frames and calls out of the object (their stack would be unknown)."""
@@ -163,7 +172,7 @@ def max_stack(build_dir: Path, prefix: str) -> dict:
             raise EcogearError(f"{cis[0]}: {seen[-1]} calls {fn}, outside the controller")
         return frames[fn] + max((depth(c, seen + (fn,)) for c in calls.get(fn, [])), default=0)
 
-    step = f"{prefix}_step"
+    step = step or f"{prefix}_step"
     if step not in frames:
         raise EcogearError(f"{cis[0]}: no {step}")
     return {"step_path_bytes": depth(step, ()),

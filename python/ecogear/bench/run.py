@@ -77,9 +77,11 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
 
     log("c_arm: instructions per call under qemu-arm -cpu cortex-a15, sizes, stack")
     lib = arm / f"lib{prefix}_controller.a"
-    per_window = native.qemu_per_window(arm / f"{prefix}_bench", lib, prefix, len(speed))
+    step = native.step_symbol(prefix, bool(manifest["network"]["use_grade"]))
+    per_window = native.qemu_per_window(arm / f"{prefix}_bench", lib, prefix, len(speed),
+                                        step=step)
     sections = native.arm_sections(lib)
-    stack = native.max_stack(arm, prefix)
+    stack = native.max_stack(arm, prefix, step)
     m["c_arm"] = {
         "instructions_per_call": native.qemu_per_call(arm / f"{prefix}_bench"),
         "controller_instructions_per_call": {

@@ -25,7 +25,7 @@ import torch
 from .. import __version__
 from ..atomic import umask
 from ..config import Config, config_from_dict
-from ..cycles import BUNDLED, load_cycle
+from ..cycles import BUNDLED, MAX_GRADE, load_cycle
 from ..errors import EcogearError
 from ..motor import SPEED_FLOOR_RAD_S
 from ..nn.artifacts import load_net, load_onnx
@@ -104,12 +104,11 @@ def bench_windows(problems: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_dir: Path,
              command: str) -> dict:
     n, g = ir.horizon, ir.num_gears
-    use_grade = bool(manifest["network"].get("use_grade"))
-    if use_grade:
-        raise EcogearError(f"{model_dir}: models with the grade input are not supported by "
-                           "the code generator yet (training.use_grade = false)")
-    if ir.num_inputs != 2 * n + g:
-        raise EcogearError(f"{model_dir}/model.onnx: input size {ir.num_inputs} != 2N+G")
+    use_grade = bool(manifest["network"]["use_grade"])
+    want = (3 if use_grade else 2) * n + g
+    if ir.num_inputs != want:
+        raise EcogearError(f"{model_dir}/model.onnx: input size {ir.num_inputs}, the manifest's "
+                           f"network needs {want} ({'3' if use_grade else '2'}N+G)")
     if ir.layers[0].activation == "none" or len(ir.layers) < 2:
         raise EcogearError(f"{model_dir}/model.onnx: need at least one hidden layer")
     hidden = []
@@ -118,7 +117,10 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         entry: dict[str, Any] = {"n_out": w.shape[0], "n_pad": padded(w.shape[0]),
                                  "act": layer.activation}
         if i == 0:
+            # input layout: speed[N], accel[N], gear one-hot[G], then grade[N] if used
             cols = w[:, : 2 * n]
+            if use_grade:
+                cols = np.concatenate([cols, w[:, 2 * n + g:]], axis=1)
             gear_bias = [pad(layer.bias + w[:, 2 * n + k]) for k in range(g)]
             entry["gear_bias_text"] = [", ".join(lit(v) for v in row) for row in gear_bias]
         else:
@@ -167,6 +169,8 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "max_accel": lit(cfg.codegen.max_accel_mps2),  # the input guard (config)
         "delta_m": dlit(v.rotating_mass_factor * v.mass_kg), "aero": dlit(v.aero_coeff_kg_per_m),
         "road": dlit(v.mass_kg * v.gravity_mps2 * v.rolling_resistance),
+        "mg": dlit(v.mass_kg * v.gravity_mps2), "rolling": dlit(v.rolling_resistance),
+        "use_grade": use_grade, "max_grade": lit(MAX_GRADE)[:-1],
         "wheel_r": dlit(v.wheel_radius_m), "eta": dlit(v.transmission_efficiency),
         "w_max": dlit(vehicle.motor.max_speed), "t_peak": dlit(mot.peak_torque_nm),
         "p_peak": dlit(mot.peak_power_w),
@@ -188,12 +192,21 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
     """Golden vectors from PyTorch for the self-test, windows for the benchmark, and a trace
     for the ECU task example."""
     sp, ac, now, last = _sample_windows(problems, GOLDEN_WINDOWS, 1)
+    # Every other window on a climb or descent (a grade ramp within +-25 %), so the shield's
+    # grade and a grade network's input are tested; the rest flat.
+    rng = np.random.default_rng(3)
+    grade = np.zeros_like(sp)
+    ramp = rng.uniform(-0.25, 0.25, (len(sp), 2)).astype(np.float32)
+    grade[1::2] = np.linspace(ramp[1::2, 0], ramp[1::2, 1], n, axis=1)
+    grade = grade.astype(np.float32)
     # Every window with every current gear, in one batch.
     gears = np.tile(np.arange(g), len(sp))
-    x = window_features(np.repeat(sp, g, 0), np.repeat(ac, g, 0), gears, net.spec)
+    x = window_features(np.repeat(sp, g, 0), np.repeat(ac, g, 0), gears, net.spec,
+                        np.repeat(grade, g, 0))
     with torch.no_grad():
         z = net.logits(torch.from_numpy(x)).numpy()
-    allowed = vehicle.step_table(sp[:, 0].astype(np.float64), ac[:, 0].astype(np.float64)).allowed
+    allowed = vehicle.step_table(sp[:, 0].astype(np.float64), ac[:, 0].astype(np.float64),
+                                 grade[:, 0].astype(np.float64)).allowed
     z0 = with_margin(z[:, 0], gears, margin)
     cases = []
     for i, gear in enumerate(gears):
@@ -203,6 +216,7 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
         cases.append({
             "speed": ", ".join(lit(v) for v in sp[k]),
             "accel": ", ".join(lit(v) for v in ac[k]),
+            "grade": ", ".join(lit(v) for v in grade[k]), "flat": not grade[k].any(),
             "now": lit(now[k]), "last": lit(last[k]),
             "gear": int(gear), "expect_gear": chosen,
             "expect_status": 0 if chosen == int(np.argmax(z0[i])) else 2,
@@ -212,6 +226,8 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
     return {
         "cases": cases,
         "nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
+        "steep_row": ", ".join(["0.0f"] * (n - 1) + [lit(np.nextafter(np.float32(MAX_GRADE),
+                                                                    np.float32(1)))]),
         "window_gears": ", ".join(str(k) for k in bg),
         "windows": [{"speed": ", ".join(lit(v) for v in bs[k]),
                      "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))],

@@ -73,7 +73,7 @@ class ClosedLoopScore:
         obj = np.array([[simulate(p, _TableController(z, m), self.costs).objective_j
                          for p, z in zip(self.problems, tables, strict=True)]
                         for m in margins])
-        return 100.0 * (obj / self.dp - 1.0)
+        return 100.0 * (obj - self.dp) / np.abs(self.dp)
 
     def score(self, net: GearNet, margin: float = 0.0) -> float:
         return float(self.gaps(net, [margin]).mean())

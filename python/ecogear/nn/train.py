@@ -57,7 +57,7 @@ def closed_loop_gap(net: GearNet, problem: CycleProblem, costs, dp_objective: fl
                     margin: float = 0.0) -> float:
     """Closed-loop objective of the net relative to the DP MPC, in percent."""
     r = simulate(problem, NNController(net, margin), costs)
-    return 100.0 * (r.objective_j - dp_objective) / dp_objective
+    return 100.0 * (r.objective_j - dp_objective) / abs(dp_objective)
 
 
 class TrainingInterrupted(Exception):
