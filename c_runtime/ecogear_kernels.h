@@ -47,8 +47,10 @@
  * block otherwise. */
 #if defined(__GNUC__)
 #define ECOGEAR_HOT_INLINE static inline __attribute__((always_inline))
+#define ECOGEAR_NOINLINE static __attribute__((noinline))
 #else
 #define ECOGEAR_HOT_INLINE static inline
+#define ECOGEAR_NOINLINE static
 #endif
 
 

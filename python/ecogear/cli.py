@@ -141,6 +141,11 @@ def train_main(argv: Sequence[str] | None = None) -> int:
               f"for the {m['preview']['model']} preview in {m['seconds']:.1f} s; shift margin "
               f"{m['shift_margin']:g}; closed-loop gap to perfect-preview dp on "
               f"{m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
+        f = m["motor_fit"]
+        print(f"motor polynomial fit to {cfg.motor.map_csv or 'the loss-model map'}: RMS "
+              f"{f['rms_error_w']:.0f} W ({100 * f['rms_rel_error']:.2f} % of RMS power), worst "
+              f"{f['max_error_w']:.0f} W at {f['worst_torque_nm']:.0f} N*m, "
+              f"{f['worst_speed_rpm']:.0f} rpm")
         print(f"wrote {out}/model.pt, model.onnx, manifest.json "
               f"(weights {manifest['weights_sha256'][:12]})")
         return 0

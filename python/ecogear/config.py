@@ -65,8 +65,17 @@ class MotorConfig:
     constant_w: float = _nonneg(default=150.0)
     field_weakening_w: float = _nonneg(default=800.0)
     # A user map (CSV: torque_nm, speed_rpm and efficiency or power_w) replaces the loss model
-    # as the "test data" the power polynomial is fitted to. Relative to the config file.
+    # as the "test data" the power polynomial is fitted to. Like every path in a config
+    # (training cycles, preview.recorded_dir), relative to the config file.
     map_csv: str = ""
+    # A user map must cover the envelope (speeds, motoring and generating torque), else it
+    # is refused; true accepts an incomplete one (the polynomial then extrapolates).
+    allow_extrapolation: bool = False
+
+
+# The loss model the default map is generated from; a user map (map_csv) replaces it.
+LOSS_MODEL_FIELDS = ("copper_w_per_nm2", "hysteresis_w_s_per_rad", "eddy_w_s2_per_rad2",
+                     "windage_w_s3_per_rad3", "constant_w", "field_weakening_w")
 
 
 @dataclass(frozen=True)
@@ -163,14 +172,26 @@ class Config:
     # Directory that relative paths (motor.map_csv) are resolved against.
     base_dir: str = field(default=".", compare=False)
 
+    def cycle_path(self, name: str) -> str:
+        """A cycle named in the config: a bundled name as it is, a CSV path relative to the
+        config file (as every path in a config is)."""
+        from .cycles import BUNDLED
+
+        return name if name in BUNDLED else str(Path(self.base_dir) / name)
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d.pop("base_dir")
         return d
 
     def digest(self) -> str:
-        """SHA-256 of the canonical JSON of every field (base_dir excluded)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        """SHA-256 of the canonical JSON of every field that matters (base_dir excluded; the
+        loss-model fields too when a user map replaces the loss model)."""
+        d = self.to_dict()
+        if self.motor.map_csv:
+            for name in LOSS_MODEL_FIELDS:
+                d["motor"].pop(name)
+        blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
 
@@ -286,9 +307,10 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
         named = [(f"training.cycles[{i}]", c) for i, c in enumerate(cfg.training.cycles)]
         named.append(("training.validation_cycle", cfg.training.validation_cycle))
         for key, name in named:
-            if name not in BUNDLED and not Path(name).is_file():
+            if name not in BUNDLED and not Path(cfg.cycle_path(name)).is_file():
                 raise EcogearError(f"{src}: {key}: {name!r} is neither a bundled cycle "
-                                   f"({', '.join(BUNDLED)}) nor an existing CSV file")
+                                   f"({', '.join(BUNDLED)}) nor a CSV file (relative to the "
+                                   "config file)")
 
 
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:

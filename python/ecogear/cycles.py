@@ -41,6 +41,7 @@ _EUDC = [
 ]
 
 BUNDLED = ("nedc", "wltc3b", "udds")
+MAX_PLAUSIBLE_MPS = 100.0  # 360 km/h: a speed_mps column above it is probably km/h
 MAX_GRADE = 0.5  # rise over run (27 degrees): beyond it a cycle or a C input is refused
 
 
@@ -116,7 +117,7 @@ def parse_cycle_csv(path: Path, dt: float, name: str | None = None) -> Cycle:
             f"got {','.join(header)}"
         )
     scale = 1.0 if speed_col == "speed_mps" else KMH
-    t, v, g = [], [], []
+    t, v, g, lines = [], [], [], []
     for lineno, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
             continue
@@ -142,8 +143,14 @@ def parse_cycle_csv(path: Path, dt: float, name: str | None = None) -> Cycle:
         t.append(ti)
         v.append(vi)
         g.append(gi)
+        lines.append(lineno)
     if len(t) < 2:
         raise EcogearError(f"{path}: need at least two data rows, got {len(t)}")
+    if speed_col == "speed_mps" and max(v) > MAX_PLAUSIBLE_MPS:
+        k = int(np.argmax(v))
+        raise EcogearError(f"{path}: line {lines[k]}: speed_mps {v[k]:g} m/s "
+                           f"({v[k] * 3.6:.0f} km/h) is implausible for a road vehicle; if "
+                           "the column is in km/h, name it speed_kmh")
     ta = np.array(t)
     _, speed = resample(ta, np.array(v), dt)
     _, grade = resample(ta, np.array(g), dt)

@@ -55,7 +55,7 @@ def evaluate(
     problems = [CycleProblem(c, vehicle, n, preview) for c in loaded]
     ctx = Context(
         cfg, vehicle, costs,
-        training_problems=lambda: [CycleProblem(load_cycle(c, dt), vehicle, n)
+        training_problems=lambda: [CycleProblem(load_cycle(cfg.cycle_path(c), dt), vehicle, n)
                                    for c in cfg.training.cycles],
         model_dir=model_dir, c_lib=c_lib, progress=_bar if show_progress else None,
         preview=preview, tuned_rule=tuned_rule,

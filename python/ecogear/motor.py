@@ -45,6 +45,14 @@ class PowerPolynomial:
     rms_error_w: float
     max_error_w: float
     rms_rel_error: float  # RMS error / RMS |P| over the map
+    worst_at: tuple[float, float] = (0.0, 0.0)  # (torque N*m, speed rpm) of the max error
+
+    def fit_report(self) -> dict[str, float]:
+        """How well the polynomial fits its map (ecogear-train prints it; the manifest keeps
+        it)."""
+        return {"rms_error_w": self.rms_error_w, "max_error_w": self.max_error_w,
+                "rms_rel_error": self.rms_rel_error, "worst_torque_nm": self.worst_at[0],
+                "worst_speed_rpm": self.worst_at[1]}
 
     def __call__(self, torque_nm: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:
         t = np.asarray(torque_nm) / self.torque_scale
@@ -69,6 +77,8 @@ class Motor:
         self.base_speed = self.peak_power / self.peak_torque
         if cfg.map_csv:
             self.map = load_map_csv(Path(base_dir) / cfg.map_csv)
+            if not cfg.allow_extrapolation:
+                check_envelope(self.map, cfg, Path(base_dir) / cfg.map_csv)
         else:
             self.map = generate_map(cfg)
         self.poly = fit_polynomial(self.map, self.peak_torque, self.max_speed)
@@ -130,6 +140,7 @@ def load_map_csv(path: Path) -> MotorMap:
             f"got {','.join(header)}"
         )
     col = {h: i for i, h in enumerate(header)}
+    value_col = "power_w" if "power_w" in col else "efficiency"
     T, W, P = [], [], []
     for lineno, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
@@ -137,10 +148,17 @@ def load_map_csv(path: Path) -> MotorMap:
         try:
             t = float(row[col["torque_nm"]])
             n = float(row[col["speed_rpm"]])
+            cell = row[col[value_col]].strip()
+            # An empty or NaN cell (a common supplier export) is a point outside the envelope.
+            if cell == "" or math.isnan(float(cell)):
+                continue
             if "power_w" in col:
-                p = float(row[col["power_w"]])
+                p = float(cell)
             else:
-                eta = float(row[col["efficiency"]])
+                eta = float(cell)
+                if 10 <= eta <= 100:  # a supplier sheet in percent (60-98 typical)
+                    raise EcogearError(f"{path}: line {lineno}: efficiency {cell} is a fraction, "
+                                       f"not percent (write {eta / 100:g})")
                 if not 0 < eta <= 1:
                     raise EcogearError(f"{path}: line {lineno}: efficiency must be in (0, 1]")
                 mech = t * n * RPM
@@ -157,6 +175,29 @@ def load_map_csv(path: Path) -> MotorMap:
     return MotorMap(np.array(T), np.array(W), np.array(P), str(path))
 
 
+def check_envelope(m: MotorMap, cfg: MotorConfig, path: Path) -> None:
+    """A user map must cover the motor's envelope, or the polynomial extrapolates silently
+    (motor.allow_extrapolation = true to accept it): speeds up to 95 % of the limit,
+    generating as well as motoring, torques up to 90 % of the envelope in both directions."""
+    wmax = cfg.max_speed_rpm * RPM
+    tmax = np.minimum(cfg.peak_torque_nm, cfg.peak_power_w / np.maximum(m.speed_rad_s,
+                                                                        SPEED_FLOOR_RAD_S))
+    rel = m.torque_nm / tmax
+    missing = []
+    if m.speed_rad_s.max() < 0.95 * wmax:
+        missing.append(f"speeds above {m.speed_rad_s.max() / RPM:.0f} rpm (limit "
+                       f"{cfg.max_speed_rpm:.0f})")
+    if rel.min() > -0.9:
+        missing.append("generating torque (negative)" if rel.min() >= 0 else
+                       f"generating torque beyond {100 * -rel.min():.0f} % of the envelope")
+    if rel.max() < 0.9:
+        missing.append(f"motoring torque beyond {100 * max(rel.max(), 0):.0f} % of the envelope")
+    if missing:
+        raise EcogearError(f"{path}: the map does not cover the motor's envelope: "
+                           f"{'; '.join(missing)} (the fit would extrapolate; set "
+                           "motor.allow_extrapolation = true to accept it)")
+
+
 def fit_polynomial(m: MotorMap, torque_scale: float, speed_scale: float) -> PowerPolynomial:
     t = m.torque_nm / torque_scale
     w = m.speed_rad_s / speed_scale
@@ -171,4 +212,6 @@ def fit_polynomial(m: MotorMap, torque_scale: float, speed_scale: float) -> Powe
         rms_error_w=rms,
         max_error_w=float(np.max(np.abs(err))),
         rms_rel_error=rms / float(np.sqrt(np.mean(m.power_w**2))),
+        worst_at=(float(m.torque_nm[np.argmax(np.abs(err))]),
+                  float(m.speed_rad_s[np.argmax(np.abs(err))] / RPM)),
     )

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import io
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -160,10 +161,10 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         spec = spec_from(cfg, vehicle.num_gears)
         preview = preview_from(cfg, vehicle.top_speed_mps, realisation=TRAINING_REALISATION)
         reps = tc.preview_realisations if preview.model == "planner" else 1
+        cycles = [cfg.cycle_path(c) for c in tc.cycles]
         problems = [p for r in range(reps) for p in training_problems(
-            vehicle, tc.cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment,
-            tc.use_grade, tc.seed,
-            dataclasses.replace(preview, realisation=preview.realisation + r))]
+            vehicle, cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment, tc.use_grade,
+            tc.seed, dataclasses.replace(preview, realisation=preview.realisation + r))]
         ws = training_windows(problems, vehicle.num_gears)
         x, c, g0 = _tensors(ws, spec)
         net = GearNet(spec)
@@ -171,7 +172,8 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         net.in_std.copy_(x.std(0).clamp_min(1e-3))
         opt = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
         shift = costs.shift_cost_j / COST_SCALE_J
-        val = CycleProblem(load_cycle(tc.validation_cycle, cfg.problem.dt_s), vehicle,
+        val = CycleProblem(load_cycle(cfg.cycle_path(tc.validation_cycle), cfg.problem.dt_s),
+                           vehicle,
                            cfg.problem.horizon, preview_from(cfg, vehicle.top_speed_mps))
         # The yardstick is the exact MPC with the true future, whatever the preview.
         val_true = CycleProblem(val.cycle, vehicle, cfg.problem.horizon)
@@ -213,6 +215,11 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
                     mean_loss = _rollout_epoch(net, opt, roll, gen, tc, shift, spec.num_gears)
                 if epoch % 25 == 24 or epoch == all_epochs - 1:
                     gap = closed_loop_gap(net, val, costs, dp_obj)
+                    if show_progress and not sys.stderr.isatty():
+                        # no bar off a terminal: a line a CI log or a file can show
+                        print(f"epoch {epoch + 1}/{all_epochs}: loss {mean_loss:.4f}, "
+                              f"closed-loop gap on {tc.validation_cycle} {gap:.3f} %",
+                              file=sys.stderr, flush=True)
                 if _select_now(epoch, all_epochs, tc.select_every):
                     score = scorer.score(net)
                     if score < best["score"]:
@@ -250,6 +257,7 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
             "selected_epoch": best["epoch"] or all_epochs,
             "selected_score_pct": best["score"] if best["net"] is not None else None,
             "preview": preview.describe(),
+            "motor_fit": vehicle.motor.poly.fit_report(),
             "shift_margin": margin,
             # each margin's mean closed-loop gap on training.cycles, percent
             "shift_margin_gap_pct": by_margin,
