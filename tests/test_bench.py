@@ -97,7 +97,8 @@ def test_bench_reports_cycles_with_a_user_counter(bench, tmp_path):
     tmp, _, _ = bench
     host = tmp / "work" / "c_host"
     exe = tmp_path / "bench_cycles"
-    subprocess.run(["gcc", "-std=c99", "-O2", "-DECOGEAR_CYCLES()=clock()", f"-I{host}",
+    subprocess.run(["gcc", "-std=c99", "-O2", "-fno-math-errno",
+                    "-DECOGEAR_CYCLES()=clock()", f"-I{host}",
                     f"-I{host / 'runtime'}", str(host / "ecogear_bench.c"),
                     str(host / "ecogear_controller.c"), str(host / "ecogear_weights.c"),
                     "-o", str(exe)], check=True)

@@ -142,7 +142,7 @@ def test_guards_through_ctypes(host):
     import ctypes
 
     out = ctypes.c_int32(5)
-    assert lib._step(None, None, 0, ctypes.byref(out)) == -1 and out.value == 5
+    assert lib._step(None, None, None, 0, ctypes.byref(out)) == -1 and out.value == 5
     # 120 km/h: 1st gear would over-speed, whatever the network says
     s = np.full(8, 120 / 3.6, np.float32)
     st, g = lib.step(s, z, 1)
@@ -224,7 +224,26 @@ def test_unsupported_op_is_refused_naming_it(model, tmp_path):
     assert "unsupported ONNX op Sigmoid" in r.stderr and not out.exists()
 
 
-def test_failed_build_leaves_out_as_it_was(model, tmp_path):
+def test_a_failed_build_puts_the_previous_out_back(model, tmp_path):
+    """Changed inputs (another prefix) replace OUT, but the build fails (no C compiler):
+    OUT is the previous generation again, its files and a file of the user's untouched."""
+    import os
+
+    out = tmp_path / "gen"
+    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    (out / "notes.txt").write_text("mine")
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    env = dict(os.environ, CC="/bin/false")
+    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out),
+                "--prefix", "other", "--build", env=env)
+    assert r.returncode == 2 and "build failed: cmake" in r.stderr, r.stderr
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".gen")]  # no leftovers
+
+
+def test_out_that_is_a_file_is_refused(model, tmp_path):
     out = tmp_path / "keep"
     out.mkdir()
     (out / "mine.txt").write_text("precious")

@@ -28,7 +28,8 @@ from .conftest import DECAY_MARGIN, run_cli
 
 C_DIR = Path(__file__).parent / "c"
 QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
-ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
+ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
+          "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
           "-mfloat-abi=hard", "-static"]
 
 
@@ -339,7 +340,8 @@ def test_every_gear_from_measured_signals_matches_python_on_host_and_arm(
     rec = tmp_path / "measured.txt"
     rec.write_text(_records(rows))
     h, a = tmp_path / "pred_host", tmp_path / "pred_arm"
-    subprocess.run(["gcc", "-std=c99", "-O2", f"-I{decay_host}", f"-I{decay_host / 'runtime'}",
+    subprocess.run(["gcc", "-std=c99", "-O2", "-fno-math-errno",
+                    f"-I{decay_host}", f"-I{decay_host / 'runtime'}",
                     str(C_DIR / "predict_all.c"), str(decay_host / "ecogear_controller.c"),
                     str(decay_host / "ecogear_weights.c"), "-o", str(h)], check=True)
     subprocess.run(ARM_CC + [f"-I{decay_arm}", str(C_DIR / "predict_all.c"),

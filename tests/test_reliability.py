@@ -26,7 +26,8 @@ from .conftest import cli_argv, run_cli
 
 C_DIR = Path(__file__).parent / "c"
 QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
-ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
+ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
+          "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
           "-mfloat-abi=hard", "-static"]
 TOP = 230 / 3.6
 
@@ -136,7 +137,8 @@ def test_step_on_any_input_through_ctypes(host, speed, accel, gear):
 
 def test_libfuzzer_with_asan_and_ubsan_finds_nothing(host, tmp_path):
     exe = tmp_path / "fuzz_step"
-    subprocess.run(["clang", "-std=c99", "-O1", "-g", "-fsanitize=fuzzer,address,undefined",
+    subprocess.run(["clang", "-std=c99", "-O1", "-g", "-fno-math-errno",
+                    "-fsanitize=fuzzer,address,undefined",
                     "-fno-sanitize-recover=all", f"-I{host}", f"-I{host / 'runtime'}",
                     str(C_DIR / "fuzz_step.c"), str(host / "ecogear_controller.c"),
                     str(host / "ecogear_weights.c"), "-o", str(exe)], check=True)
@@ -154,7 +156,8 @@ def test_libfuzzer_with_asan_and_ubsan_finds_nothing(host, tmp_path):
     # The same harness as a plain program under valgrind memcheck: the corpus libFuzzer
     # kept, then random inputs.
     plain = tmp_path / "fuzz_plain"
-    subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-DECOGEAR_FUZZ_MAIN", f"-I{host}",
+    subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-fno-math-errno",
+                    "-DECOGEAR_FUZZ_MAIN", f"-I{host}",
                     f"-I{host / 'runtime'}", str(C_DIR / "fuzz_step.c"),
                     str(host / "ecogear_controller.c"), str(host / "ecogear_weights.c"), "-lm",
                     "-o", str(plain)], check=True)
@@ -173,7 +176,8 @@ def test_selftest_clean_under_sanitizers_and_valgrind(host, tmp_path, tool):
                                    "ecogear_weights.c")]
     flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-O1", "-g"] \
         if tool == "sanitizers" else ["-O2", "-g"]
-    subprocess.run(["gcc", "-std=c99", *flags, f"-I{host}", f"-I{host / 'runtime'}", *src,
+    subprocess.run(["gcc", "-std=c99", "-fno-math-errno", *flags,
+                    f"-I{host}", f"-I{host / 'runtime'}", *src,
                     "-lm", "-o", str(exe)], check=True)
     cmd = [str(exe)] if tool == "sanitizers" else \
         ["valgrind", "--error-exitcode=3", "--leak-check=full", "--errors-for-leak-kinds=all",
@@ -216,7 +220,8 @@ def windows_file(tmp_path_factory):
 
 def _gears_programs(host: Path, arm: Path, tmp: Path) -> tuple[Path, Path]:
     h, a = tmp / "gears_host", tmp / "gears_arm"
-    subprocess.run(["gcc", "-std=c99", "-O2", f"-I{host}", f"-I{host / 'runtime'}",
+    subprocess.run(["gcc", "-std=c99", "-O2", "-fno-math-errno", f"-I{host}",
+                    f"-I{host / 'runtime'}",
                     str(C_DIR / "gears_all.c"), str(host / "ecogear_controller.c"),
                     str(host / "ecogear_weights.c"), "-o", str(h)], check=True)
     subprocess.run(ARM_CC + [f"-I{arm}", str(C_DIR / "gears_all.c"),
