@@ -2,6 +2,7 @@
 `bench` CMake targets. Figures are checked for shape and consistency, never for speed."""
 
 import json
+import math
 import re
 import subprocess
 
@@ -133,3 +134,28 @@ def test_dp_in_c_is_the_python_dp(bench, trained_model):
         assert int(g) == seq[0], i
         assert abs(float(obj) - ref) <= 1e-9 * max(1.0, abs(ref)), (i, obj, ref)
     assert res["methods"]["dp_c"]["arm_instructions_per_call"] > 0
+
+
+def test_bench_on_a_users_cycle_and_config(trained_model, tmp_path):
+    """--windows takes the user's own cycle; --config must describe the model's vehicle."""
+    trip = tmp_path / "trip.csv"
+    trip.write_text("time_s,speed_kmh\n" + "".join(
+        f"{t},{40 + 25 * math.sin(t / 15):.3f}\n" for t in range(400)))
+    van = tmp_path / "van.toml"
+    van.write_text("[vehicle]\nmass_kg = 2600.0\n")
+    r = run_cli("ecogear-bench", "--model", str(trained_model), "--config", str(van),
+                "--windows", str(trip))
+    assert r.returncode == 2
+    assert "vehicle.mass_kg (model 1533.0, config 2600.0)" in r.stderr.strip()
+    out = tmp_path / "b.json"
+    r = run_cli("ecogear-bench", "--model", str(trained_model), "--preset", "default",
+                "--windows", str(trip), "--work", str(tmp_path / "w"), "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["window_cycles"] == [str(trip)] and res["windows"] == 256
+    assert "256 windows from trip" in r.stdout
+    # the C benchmark's windows are the trip's: every speed lies on its 15-65 km/h band
+    bench_c = (tmp_path / "w" / "c_host" / "ecogear_bench.c").read_text()
+    first = bench_c.split("k_speed")[1].split("{")[2].split("}")[0]
+    speeds = [float(v.strip().rstrip("f")) for v in first.split(",") if v.strip()]
+    assert all(15 / 3.6 - 0.01 <= s <= 65 / 3.6 + 0.01 for s in speeds), speeds

@@ -17,14 +17,15 @@ QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
 
 
 def _stop_and_go(path: Path, grade: float) -> Path:
-    """Six launches to 20 m/s at 1 m/s^2, 30 s cruise, braking to a stop, on a constant grade:
-    on 20 % the torque envelope rules out 2nd gear on every launch."""
-    v = []
-    for _ in range(6):
-        v += [0.0] * 5 + [float(k) for k in range(1, 21)] + [20.0] * 30 + \
-             [20.0 - k for k in range(1, 21)]
+    """Four trips on a constant grade: a launch to 10 m/s, 10 s cruise, then 0.5 m/s^2 to
+    18 m/s, 10 s cruise, braking to a stop. On a 20 % climb 2nd gear cannot pull the
+    0.5 m/s^2 stretch (about 3,950 N against 3,780 N), which a flat-road view allows."""
+    v: list[float] = []
+    for _ in range(4):
+        v += [float(k) for k in range(11)] + [10.0] * 10 + [10 + 0.5 * k for k in range(1, 17)]
+        v += [18.0] * 10 + [18.0 - 18.0 * k / 14 for k in range(1, 15)] + [0.0] * 3
     path.write_text("time_s,speed_mps,grade\n" + "".join(
-        f"{t},{s},{grade}\n" for t, s in enumerate(v)))
+        f"{t},{s!r},{grade}\n" for t, s in enumerate(v)))
     return path
 
 
@@ -57,9 +58,25 @@ def test_c_and_python_decide_the_same_on_steep_grades(which, trained_model, host
         assert (nn["energy_kwh"], nn["shifts"]) == (c["energy_kwh"], c["shifts"]), name
         assert nn["disallowed_steps"] == c["disallowed_steps"] == 0, name
         assert ctrls["dp"]["disallowed_steps"] == 0
-    # on the climb the shield had work to do: 2nd gear cannot pull the launches
-    climb = res["cycles"]["climb20"]["controllers"]["dp"]
-    assert climb["shifts"] >= 6
+    # The climb needs the grade: the same routine told the road is flat (PREFIX_step_graded
+    # with zeros, as the shield was before it read the grade) lets 2nd gear through.
+    from ecogear.config import load_config
+    from ecogear.cycles import load_cycle
+    from ecogear.problem import CycleProblem, costs_from
+    from ecogear.sim import simulate
+    from ecogear.vehicle import Vehicle
+
+    lib = CLib(gen / "build" / "libecogear_controller.so")
+
+    class FlatRoad:
+        name = "flat"
+
+        def decide(self, w, gear, held):
+            return lib.step(w.speed_mps, w.accel_mps2, gear)[1]
+
+    cfg = load_config()
+    climb = CycleProblem(load_cycle(str(graded_cycles[0])), Vehicle(cfg), 8)
+    assert simulate(climb, FlatRoad(), costs_from(cfg)).disallowed_steps > 0
 
 
 def test_grade_model_selftest_on_host_and_arm(grade_host, grade_arm):

@@ -185,6 +185,13 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         description="Per-call cost of the generated C (host timing, ARM instruction count), "
                     "ctypes, ONNX Runtime, PyTorch, the DP and Bonmin, in one run.")
     p.add_argument("--model", metavar="DIR", required=True, help="folder from ecogear-train")
+    p.add_argument("--config", metavar="FILE",
+                   help="TOML configuration the model must belong to (default: its manifest's)")
+    p.add_argument("--preset", choices=sorted(PRESETS),
+                   help="base configuration the model must belong to (with or without --config)")
+    p.add_argument("--windows", action="append", metavar="NAME|CSV",
+                   help="cycle the benchmark windows come from; repeatable (default: nedc, "
+                        "wltc3b, udds)")
     p.add_argument("--work", metavar="DIR",
                    help="where the host and ARM builds go (default: a temporary folder)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -205,11 +212,14 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         def log(msg: str) -> None:
             print(f"== {msg}", flush=True)
 
+        cfg = (load_config(args.config, args.preset or "default")
+               if args.config or args.preset else None)
+        opts = {"windows": args.windows, "cfg": cfg}
         if args.work:
-            res = run_bench(model, Path(args.work), log)
+            res = run_bench(model, Path(args.work), log, **opts)
         else:
             with tempfile.TemporaryDirectory(prefix="ecogear-bench.") as tmp:
-                res = run_bench(model, Path(tmp), log)
+                res = run_bench(model, Path(tmp), log, **opts)
         print(format_bench(res))
         if args.json:
             write_json(args.json, res)

@@ -7,16 +7,16 @@ from __future__ import annotations
 import os
 import platform
 import shlex
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import casadi
 import numpy as np
 
 from ..codegen.generate import bench_windows, generate
-from ..config import config_from_dict
+from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, load_cycle
-from ..nn.artifacts import load_net, read_manifest
+from ..nn.artifacts import check_matches, load_net, read_manifest
 from ..nn.features import window_features
 from ..problem import CycleProblem, costs_from
 from ..vehicle import Vehicle
@@ -40,16 +40,23 @@ def _cpu() -> str:
 
 
 def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
-              counts: dict[str, int] | None = None) -> dict:
+              counts: dict[str, int] | None = None, windows: Sequence[str] | None = None,
+              cfg: Config | None = None) -> dict:
+    """windows: the cycles the benchmark windows come from (default: the bundled three);
+    cfg: a config the model must belong to (else the manifest's)."""
     n = {"ctypes": 20000, "onnxruntime": 5000, "pytorch": 3000, "dp_python": 1000,
          "bonmin": 60, **(counts or {})}
     manifest = read_manifest(model_dir)  # a damaged folder fails here, before any build
-    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
-                           model_dir)
+    model_cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
+                                 model_dir)
+    if cfg is not None:
+        check_matches(model_dir, manifest, cfg)
+    cfg = model_cfg  # the generated C is the model's; the DP and Bonmin solve its problem
     prefix = cfg.codegen.prefix
     vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    windows = list(windows or BUNDLED)
     problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
-                for c in BUNDLED]
+                for c in windows]
     speed, accel, gears = bench_windows(problems)
 
     builds = {}
@@ -57,14 +64,14 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
         log(f"generate + build {target}")
         out = work / f"c_{target}"
         generate(model_dir, out, target, None, True,
-                 shlex.join(["ecogear-bench", "--model", str(model_dir)]))
+                 shlex.join(["ecogear-bench", "--model", str(model_dir)]), windows)
         builds[target] = out / "build"
     host, arm = builds["host"], builds["arm"]
 
     res: dict = {"machine": {"cpu": _cpu(), "platform": platform.platform(),
                              "python": platform.python_version(), "casadi": casadi.__version__,
                              "cores": os.cpu_count()},
-                 "windows": int(len(speed)), "methods": {}}
+                 "windows": int(len(speed)), "window_cycles": windows, "methods": {}}
     m = res["methods"]
     log("c_host: generated benchmark (warm, cold) and callgrind")
     t = native.host_timing(host / f"{prefix}_bench")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 ROWS = [
     ("c_host", "generated C, host benchmark (warm)", None),
     ("ctypes", "generated C through ctypes", None),
@@ -63,6 +65,7 @@ def format_bench(res: dict, markdown: bool = False) -> str:
     lines.append(
         f"c_host: {m['c_host']['x86_instructions_per_call']:,.0f} x86-64 instructions per call "
         f"(callgrind); {m['c_host']['compiler']} {m['c_host']['flags']} on "
-        f"{res['machine']['cpu']}; {res['windows']} windows from NEDC, WLTC 3b and UDDS; "
+        f"{res['machine']['cpu']}; {res['windows']} windows from "
+        f"{', '.join(Path(c).stem for c in res['window_cycles'])}; "
         f"bonmin on {m['bonmin']['windows']} of them.")
     return "\n".join(lines) + "\n"

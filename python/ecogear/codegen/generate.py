@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +84,8 @@ def _sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, 
     rng = np.random.default_rng(seed)
     speeds, accels, now, last = [], [], [], []
     for p in problems:
-        for t in rng.choice(p.num_steps, count // len(problems), replace=False):
+        k = count // len(problems)
+        for t in rng.choice(p.num_steps, k, replace=k > p.num_steps):
             w = p.window(int(t))
             speeds.append(w.speed_mps)
             accels.append(w.accel_mps2)
@@ -188,7 +190,7 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
 
 
 def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
-            margin: float) -> dict:
+            margin: float, bench_problems: list) -> dict:
     """Golden vectors from PyTorch for the self-test, windows for the benchmark, and a trace
     for the ECU task example."""
     sp, ac, now, last = _sample_windows(problems, GOLDEN_WINDOWS, 1)
@@ -222,7 +224,7 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
             "expect_status": 0 if chosen == int(np.argmax(z0[i])) else 2,
             "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z[i].ravel()),
         })
-    bs, ba, bg = bench_windows(problems)
+    bs, ba, bg = bench_windows(bench_problems)
     return {
         "cases": cases,
         "nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
@@ -247,7 +249,10 @@ FILES = {
 }
 
 
-def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str, str], dict]:
+def render(model_dir: Path, prefix: str | None, command: str,
+           bench_cycles: Sequence[str] | None = None) -> tuple[dict[str, str], dict]:
+    """The generated files and their reuse stamp. bench_cycles: where the benchmark's
+    windows come from (default: the bundled cycles)."""
     model, manifest = load_onnx(model_dir)
     cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config", model_dir)
     if prefix is not None:
@@ -265,15 +270,18 @@ def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str,
     problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon,
                              preview if preview.measured else None)
                 for c in BUNDLED]  # nedc first
+    bench_cycles = list(bench_cycles or BUNDLED)
+    bench_problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
+                      for c in bench_cycles]
     # load_onnx has verified the manifest's hashes of model.pt too.
     ctx.update(_golden(load_net(model_dir), vehicle, problems, ctx["N"], ctx["G"],
-                       ctx["margin"]))
+                       ctx["margin"], bench_problems))
     env = _env()
     p = ctx["prefix"]
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in FILES.items()}
     for f in runtime_dir().glob("*.h"):
         out[f"runtime/{f.name}"] = f.read_text(encoding="utf-8")
-    return out, {"prefix": p, "inputs_sha256": inputs_digest(manifest, p),
+    return out, {"prefix": p, "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
                  "weights_sha256": ctx["weights_hash"]}
 
 
@@ -283,13 +291,18 @@ def render(model_dir: Path, prefix: str | None, command: str) -> tuple[dict[str,
 NOT_HASHED = ("command", "out")
 
 
-def inputs_digest(manifest: dict, prefix: str) -> str:
+def inputs_digest(manifest: dict, prefix: str, bench_cycles: Sequence[str] = BUNDLED) -> str:
     """SHA-256 of everything the generated files depend on: the manifest (weights, config,
-    preview, margin, file hashes), the prefix, the ecogear version, and the templates, C
-    runtime and bundled cycles (golden and benchmark windows) as shipped."""
+    preview, margin, file hashes), the prefix, the ecogear version, the templates, C runtime
+    and bundled cycles (golden and benchmark windows) as shipped, and any user cycle the
+    benchmark windows come from."""
     from importlib import resources
 
     h = hashlib.sha256()
+    for c in bench_cycles:
+        h.update(c.encode() + b"\0")
+        if c not in BUNDLED:
+            h.update(Path(c).read_bytes())
     h.update(json.dumps({"manifest": manifest, "prefix": prefix, "version": __version__},
                         sort_keys=True).encode())
     cycles = Path(str(resources.files("ecogear") / "data" / "cycles"))
@@ -321,10 +334,10 @@ def build(out: Path, target: str) -> None:
 
 
 def generate(model_dir: Path, out: Path, target: str, prefix: str | None, do_build: bool,
-             command: str) -> dict:
+             command: str, bench_cycles: Sequence[str] | None = None) -> dict:
     if out.exists() and not out.is_dir():
         raise EcogearError(f"--out: {out} exists and is not a folder")
-    files, stamp = render(model_dir, prefix, command)
+    files, stamp = render(model_dir, prefix, command, bench_cycles)
     stamp["target"] = target
     stamp_path = out / ".ecogear-codegen.json"
     try:
