@@ -219,3 +219,39 @@ def test_save_refuses_file_target(tmp_path):
 def test_sequence_objective_helper():
     e = np.array([[1.0, 2.0], [3.0, 4.0]])
     assert sequence_objective(e, np.array([1, 0]), 0, 10.0) == 2.0 + 3.0 + 20.0
+
+
+def test_rollout_loss_is_the_closed_loop_cost_of_the_decisions(nedc_problem):
+    """A net that always answers gear 1 (saturated logits): the rollout loss is the true
+    first-step costs of the decisions, one shift from gear 0, and the relaxed plan of the
+    window after the last decision, averaged over the decisions."""
+    from ecogear.nn.rollout import rollout_data, rollout_loss
+    from ecogear.nn.train import COST_CAP, COST_SCALE_J
+
+    spec = NetSpec(8, 2, (4,), 10.0, False)
+    net = GearNet(spec)
+    with torch.no_grad():
+        for lin in net.linear_layers():
+            lin.weight.zero_()
+            lin.bias.zero_()
+        net.linear_layers()[-1].bias.copy_(torch.tensor([0.0, 20.0] * 8))
+    steps, shift = 5, 1.5
+    data = rollout_data([nedc_problem], False, steps, COST_SCALE_J, COST_CAP)
+    starts = torch.tensor([100, 700])
+    gear0 = torch.tensor([[1.0, 0.0], [1.0, 0.0]])
+    with torch.no_grad():
+        loss = float(rollout_loss(net, data, starts, gear0, steps, shift, 0.0))
+    want = []
+    for s in starts.tolist():
+        step_costs = sum(float(data.step_cost[s + k, 1]) for k in range(steps))
+        terminal = float(data.window_cost[s + steps, :, 1].sum())
+        want.append((step_costs + shift + terminal) / (steps + 1))
+    assert loss == pytest.approx(np.mean(want), rel=1e-5)
+    # and a gear-0 policy from gear 0 pays no shift: the loss moves by the shift cost
+    net.linear_layers()[-1].bias.data = torch.tensor([20.0, 0.0] * 8)
+    with torch.no_grad():
+        zero = float(rollout_loss(net, data, starts, gear0, steps, shift, 0.0))
+    want0 = np.mean([(sum(float(data.step_cost[s + k, 0]) for k in range(steps))
+                      + float(data.window_cost[s + steps, :, 0].sum())) / (steps + 1)
+                     for s in starts.tolist()])
+    assert zero == pytest.approx(want0, rel=1e-5)
