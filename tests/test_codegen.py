@@ -340,3 +340,38 @@ def test_portable_scalar_path_passes_the_selftest(target, host, arm, tmp_path):
     r = subprocess.run((QEMU if target == "arm" else []) + exe, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0 and "0 failures" in r.stdout, r.stdout
+
+
+def test_selftest_bound_scales_with_the_output_weights(tmp_path):
+    """A 3-gear van whose output layer is scaled ×30 (logits of several hundred): a correct
+    build must pass its self-test. A fixed 1e-5 bound cannot hold there, since float32
+    carries about 1e-5 of absolute precision at 100. The bound is 1e-5 + 2e-6·||W_out[r]||_1."""
+    import re
+
+    from ecogear.config import config_from_dict
+    from ecogear.nn.artifacts import load_model, save_artifacts
+
+    cfg_file = tmp_path / "van.toml"
+    cfg_file.write_text("[vehicle]\nmass_kg = 2600.0\ngear_ratios = [4.2, 2.5, 1.6]\n")
+    small = tmp_path / "van"
+    r = run_cli("ecogear-train", "--config", str(cfg_file), "--out", str(small), "--epochs",
+                "10", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    net, manifest = load_model(small)
+    with torch.no_grad():
+        net.linear_layers()[-1].weight.mul_(30.0)
+        net.linear_layers()[-1].bias.mul_(30.0)
+    big = tmp_path / "van_big"
+    cfg = config_from_dict(manifest["config"], "manifest", small)
+    save_artifacts(big, net, cfg, manifest["training"])
+    out = tmp_path / "gen"
+    r = run_cli("ecogear-codegen", "--model", str(big), "--target", "host", "--out", str(out),
+                "--build")
+    assert r.returncode == 0, r.stderr
+    st = subprocess.run([str(out / "build" / "ecogear_selftest")], capture_output=True,
+                        text=True)
+    assert st.returncode == 0, st.stdout
+    print(st.stdout.strip().splitlines()[-1])
+    worst = float(re.search(r"worst logit error (\S+)", st.stdout).group(1))
+    assert worst > 1e-5, st.stdout  # beyond what a fixed 1e-5 bound would accept
+    assert "ecogear_rt_dot(" in (out / "ecogear_controller.c").read_text()  # odd G path
