@@ -48,9 +48,14 @@
 #if defined(__GNUC__)
 #define ECOGEAR_HOT_INLINE static inline __attribute__((always_inline))
 #define ECOGEAR_NOINLINE static __attribute__((noinline))
+/* A scheduling barrier (an empty asm with a memory clobber), tuned for GCC 12's register
+ * allocation of the NEON tanh: it changes no result, only the order of the code. Other
+ * compilers get nothing. */
+#define ECOGEAR_SCHED_BARRIER() __asm__ volatile("" ::: "memory")
 #else
 #define ECOGEAR_HOT_INLINE static inline
 #define ECOGEAR_NOINLINE static
+#define ECOGEAR_SCHED_BARRIER() ((void)0)
 #endif
 
 
@@ -281,22 +286,24 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, c
 #elif ECOGEAR_USE_SSE2
 /* A += W[0..3] * XS for the block's 8 (wide) or 4 quads; mul then add, as the scalar path. */
 #define ECOGEAR_SSE_MLA(A, W, XS) (A) = _mm_add_ps((A), _mm_mul_ps(_mm_loadu_ps(W), (XS)))
-#define ECOGEAR_SSE_SEGMENT(x, n, wide)                                                       \
+/* The block's accumulators a0..a7 and weight pointer wp are passed in, not picked up from
+ * the caller's scope. */
+#define ECOGEAR_SSE_SEGMENT(x, n, wide, wp, a0, a1, a2, a3, a4, a5, a6, a7)                   \
     do {                                                                                      \
         int32_t i_;                                                                           \
         for (i_ = 0; i_ < (n); ++i_) {                                                        \
             const __m128 xs_ = _mm_set1_ps((x)[i_]);                                          \
             ECOGEAR_SSE_MLA(a0, wp, xs_);                                                     \
-            ECOGEAR_SSE_MLA(a1, wp + 4, xs_);                                                 \
-            ECOGEAR_SSE_MLA(a2, wp + 8, xs_);                                                 \
-            ECOGEAR_SSE_MLA(a3, wp + 12, xs_);                                                \
+            ECOGEAR_SSE_MLA(a1, (wp) + 4, xs_);                                               \
+            ECOGEAR_SSE_MLA(a2, (wp) + 8, xs_);                                               \
+            ECOGEAR_SSE_MLA(a3, (wp) + 12, xs_);                                              \
             if (wide) {                                                                       \
-                ECOGEAR_SSE_MLA(a4, wp + 16, xs_);                                            \
-                ECOGEAR_SSE_MLA(a5, wp + 20, xs_);                                            \
-                ECOGEAR_SSE_MLA(a6, wp + 24, xs_);                                            \
-                ECOGEAR_SSE_MLA(a7, wp + 28, xs_);                                            \
+                ECOGEAR_SSE_MLA(a4, (wp) + 16, xs_);                                          \
+                ECOGEAR_SSE_MLA(a5, (wp) + 20, xs_);                                          \
+                ECOGEAR_SSE_MLA(a6, (wp) + 24, xs_);                                          \
+                ECOGEAR_SSE_MLA(a7, (wp) + 28, xs_);                                          \
             }                                                                                 \
-            wp += (wide) ? 32 : 16;                                                           \
+            (wp) += (wide) ? 32 : 16;                                                         \
         }                                                                                     \
     } while (0)
 
@@ -315,8 +322,8 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
         a6 = _mm_loadu_ps(b + 24);
         a7 = _mm_loadu_ps(b + 28);
     }
-    ECOGEAR_SSE_SEGMENT(xa, na, wide);
-    ECOGEAR_SSE_SEGMENT(xb, nb, wide);
+    ECOGEAR_SSE_SEGMENT(xa, na, wide, wp, a0, a1, a2, a3, a4, a5, a6, a7);
+    ECOGEAR_SSE_SEGMENT(xb, nb, wide, wp, a0, a1, a2, a3, a4, a5, a6, a7);
     *w = wp;
     _mm_storeu_ps(y, a0);
     _mm_storeu_ps(y + 4, a1);
@@ -398,11 +405,11 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
      * interleaving them, which runs out of registers and spills. */
     for (i = 0; i < n; i += 16) {
         vst1q_f32(y + i, ecogear_rt_tanhq_with(vld1q_f32(y + i), &k));
-        __asm__ volatile("" ::: "memory");
+        ECOGEAR_SCHED_BARRIER();
         vst1q_f32(y + i + 4, ecogear_rt_tanhq_with(vld1q_f32(y + i + 4), &k));
-        __asm__ volatile("" ::: "memory");
+        ECOGEAR_SCHED_BARRIER();
         vst1q_f32(y + i + 8, ecogear_rt_tanhq_with(vld1q_f32(y + i + 8), &k));
-        __asm__ volatile("" ::: "memory");
+        ECOGEAR_SCHED_BARRIER();
         vst1q_f32(y + i + 12, ecogear_rt_tanhq_with(vld1q_f32(y + i + 12), &k));
     }
 #elif ECOGEAR_USE_SSE2
