@@ -60,7 +60,8 @@ def test_arm_counts_agree_and_barely_vary_across_windows(bench):
     # the differenced whole-program count adds only the benchmark loop's instructions
     assert 0 <= a["instructions_per_call"] - per_window["median"] < 60, a
     # no data-dependent loops: the spread comes from the shield's branches only
-    assert per_window["max"] <= 1.05 * per_window["min"], per_window
+    # measured 0.64 % over every window of the 3 cycles: 1.5 % leaves room for a shield branch
+    assert per_window["max"] <= 1.015 * per_window["min"], per_window
     assert a["text_rodata_bytes"] <= 32 * 1024 and a["data_bss_bytes"] <= 1024
     assert 0 < a["max_stack_bytes"] <= 1024
 

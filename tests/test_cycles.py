@@ -10,7 +10,9 @@ from .conftest import error_from
 def test_nedc_regulation_figures():
     c = load_cycle("nedc")
     assert c.duration_s == 1180
+    # the regulation's nominal 11.01 km to its table's rounding (measured: +0.16 %)
     assert c.distance_km == pytest.approx(11.01, rel=0.002)
+    assert c.distance_km == pytest.approx(11.028194, abs=1e-6)
     assert c.speed_mps.max() * 3.6 == pytest.approx(120.0)
     v = nedc_trace() * 3.6
     # ECE-15 repeats 4 times (195 s each) then EUDC (400 s)
@@ -21,11 +23,12 @@ def test_nedc_regulation_figures():
     assert np.allclose(v[780 + 336: 780 + 347], 120.0)  # EUDC 120 km/h for 10 s
 
 
-@pytest.mark.parametrize("name, duration, km", [("wltc3b", 1800, 23.27), ("udds", 1369, 11.99)])
+@pytest.mark.parametrize("name, duration, km", [("wltc3b", 1800, 23.266278),
+                                               ("udds", 1369, 11.990433)])
 def test_bundled_cycles(name, duration, km):
     c = load_cycle(name)
     assert c.duration_s == duration
-    assert c.distance_km == pytest.approx(km, abs=0.005)
+    assert c.distance_km == pytest.approx(km, abs=1e-6)  # vendored data: exact
 
 
 def test_user_csv_kmh_grade_and_resampling(tmp_path):

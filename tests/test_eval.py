@@ -14,7 +14,8 @@ def test_eval_nedc_end_to_end(tmp_path):
     res = json.loads(out.read_text())
     nedc = res["cycles"]["nedc"]
     assert nedc["duration_s"] == 1180
-    assert abs(nedc["distance_km"] - 11.01) < 0.03
+    # built from the regulation's table: 11.0282 km (+0.16 % of the nominal 11.01)
+    assert nedc["distance_km"] == pytest.approx(11.028194, abs=1e-6)
     ctrls = nedc["controllers"]
     assert set(ctrls) == {"dp", "bonmin", "rule", "rule-tuned"}
     for c in ctrls.values():

@@ -253,7 +253,7 @@ def test_instruction_count_barely_varies_over_every_window(host, arm, windows_fi
     lo, hi = int(counts.min()), int(counts.max())
     print(f"instructions per ecogear_step over {n} calls: min {lo}, median "
           f"{np.median(counts):.0f}, max {hi} ({100 * (hi - lo) / lo:.2f} % spread)")
-    assert hi <= 1.05 * lo
+    assert hi <= 1.015 * lo  # measured 0.64 %: room for another shield branch
 
 
 def test_model_with_a_user_motor_map_carries_it(tmp_path):
