@@ -131,8 +131,11 @@ def test_damaged_model_folder(case, trained_model, host_out, tmp_path):
     needle = _damage(model, case)
     out, before = host_out
     r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out))
-    _one_line_error(r, needle)
-    assert _tree_digest(out) == before
+    if case == "pt_truncated_rehashed":  # codegen reads only model.onnx and manifest.json
+        assert r.returncode == 0, r.stderr
+    else:
+        _one_line_error(r, needle)
+        assert _tree_digest(out) == before
     if case != "onnx_truncated_rehashed":  # the PyTorch controller does not read model.onnx
         r = run_cli("ecogear-eval", "--controller", "nn", "--model", str(model),
                     "--no-progress")

@@ -6,6 +6,7 @@ import json
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -375,3 +376,39 @@ def test_selftest_bound_scales_with_the_output_weights(tmp_path):
     worst = float(re.search(r"worst logit error (\S+)", st.stdout).group(1))
     assert worst > 1e-5, st.stdout  # beyond what a fixed 1e-5 bound would accept
     assert "ecogear_rt_dot(" in (out / "ecogear_controller.c").read_text()  # odd G path
+
+
+def test_codegen_needs_only_model_onnx_and_the_manifest(model, tmp_path):
+    """A deployment folder without model.pt generates the same sources, and they pass the
+    self-test (golden logits from ONNX Runtime on model.onnx)."""
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("model.onnx", "manifest.json"):
+        shutil.copy(model / name, bare / name)
+    a, b = tmp_path / "a", tmp_path / "b"
+    for src, out in ((model, a), (bare, b)):
+        r = run_cli("ecogear-codegen", "--model", str(src), "--target", "host", "--out",
+                    str(out), "--build")
+        assert r.returncode == 0, r.stderr
+
+    def body(path: Path) -> list[str]:  # the command line in the provenance differs
+        return [x for x in path.read_text().splitlines() if "generator:" not in x]
+
+    assert body(a / "ecogear_selftest.c") == body(b / "ecogear_selftest.c")
+    st = subprocess.run([str(b / "build" / "ecogear_selftest")], capture_output=True,
+                        text=True)
+    assert st.returncode == 0, st.stdout
+    # the ONNX weights are checked against the manifest's hash
+    m = onnx.load(str(bare / "model.onnx"))
+    m.graph.initializer[1].raw_data = bytes(len(m.graph.initializer[1].raw_data))
+    (bare / "model.onnx").write_bytes(m.SerializeToString())
+    manifest = json.loads((bare / "manifest.json").read_text())
+    import hashlib
+
+    manifest["files"]["model.onnx"] = hashlib.sha256(
+        (bare / "model.onnx").read_bytes()).hexdigest()
+    (bare / "manifest.json").write_text(json.dumps(manifest))
+    r = run_cli("ecogear-codegen", "--model", str(bare), "--target", "host", "--out",
+                str(tmp_path / "c"))
+    assert r.returncode == 2
+    assert "manifest.json: weights_sha256 does not match the weights in model.onnx" in r.stderr

@@ -1,5 +1,7 @@
 """`ecogear-codegen`: model.onnx + manifest.json -> C sources, self-test, benchmark, ECU task
 example and a CMake project; optionally configured and built for the host or the ARM target.
+It reads nothing else of the model folder (a user motor map's copy aside): the golden
+logits come from ONNX Runtime on model.onnx, whose weights must match the manifest's hash.
 
 Output replaces OUT atomically: sources are rendered into a temporary folder, swapped in,
 and (with --build) built; if anything fails, the previous OUT is put back.
@@ -21,7 +23,7 @@ from typing import Any
 
 import jinja2
 import numpy as np
-import torch
+import onnx
 
 from .. import __version__
 from ..atomic import umask
@@ -29,10 +31,11 @@ from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, MAX_GRADE, load_cycle
 from ..errors import EcogearError
 from ..motor import SPEED_FLOOR_RAD_S
-from ..nn.artifacts import load_net, load_onnx
+from ..nn.artifacts import load_onnx
 from ..nn.controller import shielded_argmax, with_margin
+from ..nn.export import weights_digest
 from ..nn.features import window_features
-from ..nn.model import GearNet
+from ..nn.model import NetSpec
 from ..preview import preview_from
 from ..problem import CycleProblem, costs_from
 from ..resources import runtime_dir, templates_dir
@@ -189,8 +192,20 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
     }
 
 
-def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
-            margin: float, bench_problems: list) -> dict:
+def _reference_logits(model: onnx.ModelProto, x: np.ndarray) -> np.ndarray:
+    """The golden logits: ONNX Runtime on model.onnx itself (one thread), so rendering reads
+    nothing but model.onnx and manifest.json. C against PyTorch is tested separately."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    sess = ort.InferenceSession(model.SerializeToString(), opts,
+                                providers=["CPUExecutionProvider"])
+    return sess.run(["logits"], {"x": x})[0]
+
+
+def _golden(model: onnx.ModelProto, spec: NetSpec, vehicle: Vehicle, problems: list, n: int,
+            g: int, margin: float, bench_problems: list) -> dict:
     """Golden vectors from PyTorch for the self-test, windows for the benchmark, and a trace
     for the ECU task example."""
     sp, ac, now, last = _sample_windows(problems, GOLDEN_WINDOWS, 1)
@@ -203,10 +218,9 @@ def _golden(net: GearNet, vehicle: Vehicle, problems: list, n: int, g: int,
     grade = grade.astype(np.float32)
     # Every window with every current gear, in one batch.
     gears = np.tile(np.arange(g), len(sp))
-    x = window_features(np.repeat(sp, g, 0), np.repeat(ac, g, 0), gears, net.spec,
+    x = window_features(np.repeat(sp, g, 0), np.repeat(ac, g, 0), gears, spec,
                         np.repeat(grade, g, 0))
-    with torch.no_grad():
-        z = net.logits(torch.from_numpy(x)).numpy()
+    z = _reference_logits(model, x)
     allowed = vehicle.step_table(sp[:, 0].astype(np.float64), ac[:, 0].astype(np.float64),
                                  grade[:, 0].astype(np.float64)).allowed
     z0 = with_margin(z[:, 0], gears, margin)
@@ -262,6 +276,11 @@ def render(model_dir: Path, prefix: str | None, command: str,
             raise EcogearError(f"--prefix: not a C identifier: {prefix!r}")
         cfg = dataclasses.replace(cfg, codegen=dataclasses.replace(cfg.codegen, prefix=prefix))
     ir = read_graph(model, f"{model_dir}/model.onnx")
+    digest = weights_digest([(layer.weight, layer.bias) for layer in ir.layers],
+                            ir.softargmax_k)
+    if digest != manifest["weights_sha256"]:
+        raise EcogearError(f"{model_dir}/manifest.json: weights_sha256 does not match the "
+                           f"weights in model.onnx ({digest[:12]})")
     vehicle = Vehicle(cfg)
     ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
     # Golden windows as the routine will see them: from its own predictor for a
@@ -273,9 +292,11 @@ def render(model_dir: Path, prefix: str | None, command: str,
     bench_cycles = list(bench_cycles or BUNDLED)
     bench_problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
                       for c in bench_cycles]
-    # load_onnx has verified the manifest's hashes of model.pt too.
-    ctx.update(_golden(load_net(model_dir), vehicle, problems, ctx["N"], ctx["G"],
-                       ctx["margin"], bench_problems))
+    net = manifest["network"]
+    spec = NetSpec(net["horizon"], net["num_gears"], tuple(net["hidden"]),
+                   net["softargmax_k"], net["use_grade"])
+    ctx.update(_golden(model, spec, vehicle, problems, ctx["N"], ctx["G"], ctx["margin"],
+                       bench_problems))
     env = _env()
     p = ctx["prefix"]
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in FILES.items()}

@@ -78,7 +78,9 @@ def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]
     return manifest
 
 
-def read_manifest(model_dir: str | Path) -> dict:
+def read_manifest(model_dir: str | Path, only: tuple[str, ...] | None = None) -> dict:
+    """manifest.json, with the SHA-256 of every file it lists verified (of `only` those,
+    when given: the code generator needs just model.onnx and a user map's copy)."""
     d = Path(model_dir)
     path = d / "manifest.json"
     if not d.is_dir():
@@ -92,6 +94,8 @@ def read_manifest(model_dir: str | Path) -> dict:
     if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
         raise EcogearError(f"{path}: format: expected {MANIFEST_FORMAT}")
     for name, digest in manifest.get("files", {}).items():
+        if only is not None and name not in only:
+            continue
         f = d / name
         if not f.is_file():
             raise EcogearError(f"{f}: missing (listed in manifest.json)")
@@ -128,7 +132,8 @@ def load_net(model_dir: str | Path) -> GearNet:
 
 
 def load_onnx(model_dir: str | Path) -> tuple[onnx.ModelProto, dict]:
-    manifest = read_manifest(model_dir)
+    """model.onnx and the manifest; model.pt is neither needed nor read."""
+    manifest = read_manifest(model_dir, only=("model.onnx", MOTOR_MAP))
     path = Path(model_dir) / "model.onnx"
     try:
         model = onnx.load(str(path))
