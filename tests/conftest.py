@@ -91,12 +91,28 @@ def host(trained_model, tmp_path_factory):
     return _generate(trained_model, tmp_path_factory, "host")
 
 
-@pytest.fixture(scope="session")
-def arm(trained_model, tmp_path_factory):
-    """The same for the Cortex-A15; the cross toolchain and qemu must be there (fail, not
-    skip)."""
+def _need_cross_tools() -> None:
+    """The cross toolchain and qemu must be there: fail, not skip."""
     for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm", "arm-linux-gnueabihf-nm"):
         assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+
+
+def _train_with(tmp_path_factory, name: str, toml: str) -> Path:
+    """A short training (60 epochs) through the CLI with the config `toml`; the config is
+    kept beside the model folder as NAME.toml."""
+    out = tmp_path_factory.mktemp(f"{name}_model")
+    cfg = out.parent / f"{name}.toml"
+    cfg.write_text(toml)
+    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="session")
+def arm(trained_model, tmp_path_factory):
+    """The same for the Cortex-A15."""
+    _need_cross_tools()
     return _generate(trained_model, tmp_path_factory, "arm")
 
 
@@ -105,15 +121,10 @@ DECAY_MARGIN = 0.5  # fixed, so the margin code path is exercised whatever tunin
 
 @pytest.fixture(scope="session")
 def decay_model(tmp_path_factory):
-    """A short training for the decay preview with a fixed shift margin, through the CLI."""
-    out = tmp_path_factory.mktemp("decay_model")
-    cfg = out.parent / "decay.toml"
-    cfg.write_text("[preview]\nmodel = \"decay\"\n[training]\ntune_shift_margin = false\n"
-                   f"shift_margin = {DECAY_MARGIN}\n")
-    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
-                "--no-progress")
-    assert r.returncode == 0, r.stderr
-    return out
+    """Trained for the decay preview with a fixed shift margin."""
+    return _train_with(tmp_path_factory, "decay",
+                       "[preview]\nmodel = \"decay\"\n[training]\ntune_shift_margin = false\n"
+                       f"shift_margin = {DECAY_MARGIN}\n")
 
 
 @pytest.fixture(scope="session")
@@ -123,21 +134,14 @@ def decay_host(decay_model, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def decay_arm(decay_model, tmp_path_factory):
-    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
-        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+    _need_cross_tools()
     return _generate(decay_model, tmp_path_factory, "arm")
 
 
 @pytest.fixture(scope="session")
 def grade_model(tmp_path_factory):
-    """A short training with the grade input (training.use_grade = true)."""
-    out = tmp_path_factory.mktemp("grade_model")
-    cfg = out.parent / "grade.toml"
-    cfg.write_text("[training]\nuse_grade = true\n")
-    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
-                "--no-progress")
-    assert r.returncode == 0, r.stderr
-    return out
+    """Trained with the grade input (training.use_grade = true)."""
+    return _train_with(tmp_path_factory, "grade", "[training]\nuse_grade = true\n")
 
 
 @pytest.fixture(scope="session")
@@ -147,6 +151,5 @@ def grade_host(grade_model, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def grade_arm(grade_model, tmp_path_factory):
-    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
-        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+    _need_cross_tools()
     return _generate(grade_model, tmp_path_factory, "arm")
