@@ -91,6 +91,18 @@ def host(trained_model, tmp_path_factory):
     return _generate(trained_model, tmp_path_factory, "host")
 
 
+def host_and_arm_lines(host_exe: Path, arm_exe: Path, stdin: Path) -> tuple[list, list]:
+    """stdout lines of the same program built for the host and for ARM (run under
+    qemu-arm -cpu cortex-a15), both fed `stdin`."""
+    out = []
+    for cmd in ([str(host_exe)], ["qemu-arm", "-cpu", "cortex-a15", str(arm_exe)]):
+        with open(stdin) as f:
+            r = subprocess.run(cmd, stdin=f, capture_output=True, text=True, check=True,
+                               timeout=600)
+        out.append(r.stdout.splitlines())
+    return out[0], out[1]
+
+
 def _need_cross_tools() -> None:
     """The cross toolchain and qemu must be there: fail, not skip."""
     for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm", "arm-linux-gnueabihf-nm"):

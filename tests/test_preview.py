@@ -24,10 +24,9 @@ from ecogear.sim import simulate
 from ecogear.solvers.rules import RuleController, RuleParams
 from ecogear.vehicle import Vehicle
 
-from .conftest import DECAY_MARGIN, run_cli
+from .conftest import DECAY_MARGIN, host_and_arm_lines, run_cli
 
 C_DIR = Path(__file__).parent / "c"
-QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
 ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
           "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
           "-mfloat-abi=hard", "-static"]
@@ -347,12 +346,7 @@ def test_every_gear_from_measured_signals_matches_python_on_host_and_arm(
     subprocess.run(ARM_CC + [f"-I{decay_arm}", str(C_DIR / "predict_all.c"),
                              str(decay_arm / "build" / "libecogear_controller.a"), "-o", str(a)],
                    check=True)
-    with open(rec) as f:
-        out_h = subprocess.run([str(h)], stdin=f, capture_output=True, text=True, check=True)
-    with open(rec) as f:
-        out_a = subprocess.run(QEMU + [str(a)], stdin=f, capture_output=True, text=True,
-                               check=True, timeout=600)
-    lines_h, lines_a = out_h.stdout.splitlines(), out_a.stdout.splitlines()
+    lines_h, lines_a = host_and_arm_lines(h, a, rec)
     assert len(lines_h) == len(rows) == len(lines_a)
     assert lines_h == lines_a
     net, manifest = load_model(decay_model)

@@ -22,10 +22,9 @@ from ecogear.harness import CLib
 from ecogear.problem import CycleProblem
 from ecogear.vehicle import Vehicle
 
-from .conftest import cli_argv, run_cli
+from .conftest import cli_argv, host_and_arm_lines, run_cli
 
 C_DIR = Path(__file__).parent / "c"
-QEMU = ["qemu-arm", "-cpu", "cortex-a15"]
 ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
           "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
           "-mfloat-abi=hard", "-static"]
@@ -233,12 +232,7 @@ def _gears_programs(host: Path, arm: Path, tmp: Path) -> tuple[Path, Path]:
 def test_same_gear_on_host_and_arm_for_every_window(host, arm, windows_file, tmp_path):
     path, n = windows_file
     h, a = _gears_programs(host, arm, tmp_path)
-    with open(path) as f:
-        out_h = subprocess.run([str(h)], stdin=f, capture_output=True, text=True, check=True)
-    with open(path) as f:
-        out_a = subprocess.run(QEMU + [str(a)], stdin=f, capture_output=True, text=True,
-                               check=True, timeout=600)
-    lines_h, lines_a = out_h.stdout.splitlines(), out_a.stdout.splitlines()
+    lines_h, lines_a = host_and_arm_lines(h, a, path)
     assert len(lines_h) == n == len(lines_a)
     differ = [i for i, (x, y) in enumerate(zip(lines_h, lines_a, strict=True)) if x != y]
     print(f"{n} windows x gears: host and ARM differ on {len(differ)}")

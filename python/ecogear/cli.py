@@ -238,8 +238,12 @@ def _preview_study(base: list[str], config: str | None, preset: str, out: Path) 
     """Trains a model for each of STUDY_PREVIEWS, generates and builds the host C of the
     decay model (its routine predicts the window itself), and runs the study."""
     from .atomic import write_json, write_text
-    from .evaluate import evaluate
+    from .cycles import load_cycle
+    from .preview import preview_from
+    from .problem import CycleProblem
+    from .report import plot_preview
     from .study import format_study, preview_study
+    from .vehicle import Vehicle
 
     models = {"perfect": str(out / "model")}
     for preview in STUDY_PREVIEWS:
@@ -260,8 +264,10 @@ def _preview_study(base: list[str], config: str | None, preset: str, out: Path) 
     write_text(out / "previews.md", format_study(study))
     print(format_study(study))
     # The predicted windows of the planner over UDDS, for README.
-    evaluate(cfg, ["udds"], ["rule"], plot_dir=out / "plots_planner", show_progress=False,
-             preview_model="planner")
+    vehicle = Vehicle(cfg)
+    udds = CycleProblem(load_cycle("udds", cfg.problem.dt_s), vehicle, cfg.problem.horizon,
+                        preview_from(cfg, vehicle.top_speed_mps, "planner"))
+    plot_preview(out / "plots_planner", udds)
     return 0
 
 

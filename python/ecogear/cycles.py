@@ -41,6 +41,7 @@ _EUDC = [
 ]
 
 BUNDLED = ("nedc", "wltc3b", "udds")
+MAX_ACCEL_MPS2 = 10.0  # beyond it a cycle (or a recorded prediction) is refused
 MAX_PLAUSIBLE_MPS = 100.0  # 360 km/h: a speed_mps column above it is probably km/h
 MAX_GRADE = 0.5  # rise over run (27 degrees): beyond it a cycle or a C input is refused
 
@@ -72,6 +73,12 @@ class Cycle:
     @property
     def step_speed_mps(self) -> np.ndarray:
         return self.speed_mps[:-1]
+
+
+def window_index(steps: int, n: int, first: int = 0) -> np.ndarray:
+    """(steps, n) indices of the n-sample windows starting at each of `steps` decision times,
+    offset by `first` (the speeds ahead of a decision start at first = 1)."""
+    return np.arange(steps)[:, None] + np.arange(first, first + n)
 
 
 def _from_table(table: list[tuple[str, int, float]]) -> np.ndarray:
@@ -158,10 +165,10 @@ def parse_cycle_csv(path: Path, dt: float, name: str | None = None) -> Cycle:
         raise EcogearError(f"{path}: shorter than one step of {dt} s")
     accel = np.diff(speed) / dt
     worst = int(np.argmax(np.abs(accel)))
-    if abs(accel[worst]) > 10.0:
+    if abs(accel[worst]) > MAX_ACCEL_MPS2:
         raise EcogearError(
             f"{path}: acceleration {accel[worst]:.1f} m/s^2 at t={ta[0] + worst * dt:g} s "
-            "is beyond +-10 m/s^2"
+            f"is beyond +-{MAX_ACCEL_MPS2:g} m/s^2"
         )
     step_grade = 0.5 * (grade[1:] + grade[:-1])
     return Cycle(name or path.stem, dt, speed, step_grade)

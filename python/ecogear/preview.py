@@ -38,11 +38,10 @@ from typing import Any
 import numpy as np
 
 from .config import Config, PreviewConfig
-from .cycles import Cycle
+from .cycles import MAX_ACCEL_MPS2, Cycle, window_index
 from .errors import EcogearError
 
 MEASURED = ("hold", "const-accel", "decay")  # computed on the ECU from measured signals
-MAX_ACCEL_MPS2 = 10.0  # the cycle CSV's plausibility bound, also for recorded predictions
 
 
 def measured_signals(cycle: Cycle) -> tuple[np.ndarray, np.ndarray]:
@@ -191,7 +190,7 @@ class Preview:
         """The controller's (speed, accel) windows, (T, N), at every decision time of the
         cycle; true_speed/true_accel are the cycle's padded per-step arrays."""
         n, steps, dt = self.horizon, cycle.num_steps, self.dt
-        idx = np.arange(steps)[:, None] + np.arange(n)
+        idx = window_index(steps, n)
         if self.model == "perfect":
             return true_speed[idx], true_accel[idx]
         if self.measured:
@@ -204,7 +203,7 @@ class Preview:
             rng = np.random.default_rng([c.planner_seed, zlib.crc32(cycle.name.encode()),
                                          self.realisation])
             e = ou_process(len(truth), dt, c.planner_correlation_s, rng)
-            ahead_idx = np.arange(steps)[:, None] + np.arange(1, n + 1)
+            ahead_idx = window_index(steps, n, first=1)
             scale = c.planner_error_mps * np.arange(1, n + 1) / n
             ahead = np.clip(truth[ahead_idx] + scale * e[ahead_idx], 0.0, self.top_speed)
             return _windows_from_speeds(v_now, ahead, dt)

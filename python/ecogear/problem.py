@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import Config
-from .cycles import Cycle
+from .cycles import Cycle, window_index
 from .preview import Preview, measured_signals
 from .vehicle import StepTable, Vehicle
 
@@ -66,7 +66,7 @@ class CycleProblem:
             self.pred_speed = self.pred_accel = None
         else:
             self.pred_speed, self.pred_accel = preview.windows(cycle, self.speed, self.accel)
-            idx = np.arange(self.num_steps)[:, None] + np.arange(horizon)
+            idx = window_index(self.num_steps, horizon)
             # The grade ahead is the map's (known to the controller); speeds are predicted.
             self.pred_grade = self.grade[idx]
             self.pred_table = vehicle.step_table(self.pred_speed, self.pred_accel,
@@ -89,7 +89,7 @@ class CycleProblem:
         """Every decision time's controller window as (T, N) speed, accel, grade."""
         if self.pred_speed is not None:
             return self.pred_speed, self.pred_accel, self.pred_grade
-        idx = np.arange(self.num_steps)[:, None] + np.arange(self.horizon)
+        idx = window_index(self.num_steps, self.horizon)
         return self.speed[idx], self.accel[idx], self.grade[idx]
 
     @property

@@ -35,12 +35,16 @@ def preview_study(cfg: Config, models: Mapping[str, str], cycles: Sequence[str],
         base = evaluate(cfg, cycles, ["dp", "rule-tuned", "nn"], model_dir=models["perfect"],
                         show_progress=show_progress, preview_model=preview, tuned_rule=tuned)
         tuned = RuleParams(**base["rule_tuned_params"])
-        own = ["nn"] + (["c"] if preview in c_libs else [])
+        # Under the perfect preview the model trained for it is the default model, which
+        # `base` has run already.
+        own = (["nn"] if preview != "perfect" else []) + (["c"] if preview in c_libs else [])
         trained = evaluate(cfg, cycles, own, model_dir=model_dir, c_lib=c_libs.get(preview),
-                           show_progress=show_progress, preview_model=preview)
+                           show_progress=show_progress, preview_model=preview) if own else None
         for name, cyc in base["cycles"].items():
             ctrls = cyc["controllers"]
             ctrls["nn-perfect"] = ctrls.pop("nn")
+            if trained is None:
+                continue
             for k, v in trained["cycles"][name]["controllers"].items():
                 # savings against the rule of the other run
                 rule_kwh = ctrls["rule-tuned"]["energy_kwh"]
@@ -64,8 +68,6 @@ def format_study(study: dict[str, Any]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, entry in previews.items():
         for key, label in ROWS:
-            if key == "nn" and name == "perfect":
-                continue  # the default model is the one trained for perfect previews
             per = [entry["cycles"][c]["controllers"].get(key) for c in cycles]
             if all(p is None for p in per):
                 continue

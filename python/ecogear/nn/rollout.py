@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..cycles import window_index
 from ..problem import CycleProblem
 from .loss import binary_penalty, relaxed_objective, training_costs
 from .model import GearNet
@@ -38,7 +39,7 @@ def rollout_data(problems: Sequence[CycleProblem], use_grade: bool, steps: int,
     for p in problems:
         n, t = p.horizon, p.num_steps
         speed, accel, grade = p.windows_arrays()
-        idx = np.arange(t)[:, None] + np.arange(n)
+        idx = window_index(t, n)
         energy, allowed = p.table.energy_j[idx], p.table.allowed[idx]
         before.append(np.concatenate([speed, accel], axis=1))
         after.append(grade if use_grade else np.zeros((t, 0)))
