@@ -13,9 +13,12 @@
  * weights per input, so a block's accumulators stay in registers (NEON: 8 quads) and x86
  * compilers vectorise the scalar path.
  *
- * Floating point: the NEON dense path multiply-accumulates by scalar (VMLA, not fused:
- * ARMv7 has no by-lane VFMA); the NEON tanh and dot product use VFMA; NEON on ARMv7 flushes
- * denormals to zero. The scalar path is written as a*b+c. Under ISO C (-std=c99, as the
+ * Floating point: on AArch32 the NEON dense path multiply-accumulates by scalar (VMLA, not
+ * fused: ARMv7 has no by-lane VFMA); the NEON tanh and dot product use VFMA; NEON on ARMv7
+ * flushes denormals to zero. AArch64 has no non-fused vector multiply-accumulate, so there
+ * every NEON multiply-add is fused (FMLA, by element in the dense layers), denormals are kept
+ * (FPCR.FZ is off under Linux) and the tanh divides (FDIV) instead of refining a reciprocal
+ * estimate. The scalar path is written as a*b+c. Under ISO C (-std=c99, as the
  * generated CMake project builds: C_EXTENSIONS OFF) GCC does not contract it: ARM VFPv4 gets
  * the non-fused VMLA.F32, which rounds like a multiply then an add. In GNU modes
  * (-std=gnu99, GCC's default) it contracts to VFMA on VFPv4; never on x86-64 without -mfma.
@@ -35,6 +38,17 @@
 #else
 #define ECOGEAR_USE_NEON 0
 #endif
+#if ECOGEAR_USE_NEON && defined(__aarch64__)
+#define ECOGEAR_A64 1
+/* v + a * b (by lane): FMLA, the only vector multiply-add A64 has */
+#define ECOGEAR_VMLAQ(v, a, b) vfmaq_f32((v), (a), (b))
+#define ECOGEAR_VMLAQ_LANE(v, a, b, l) vfmaq_lane_f32((v), (a), (b), (l))
+#elif ECOGEAR_USE_NEON
+#define ECOGEAR_A64 0
+/* v + a * b (by lane): VMLA, a multiply then an add (ARMv7 has no by-lane VFMA) */
+#define ECOGEAR_VMLAQ(v, a, b) vmlaq_f32((v), (a), (b))
+#define ECOGEAR_VMLAQ_LANE(v, a, b, l) vmlaq_lane_f32((v), (a), (b), (l))
+#endif
 #if defined(__SSE2__) && !ECOGEAR_USE_NEON && !defined(ECOGEAR_PORTABLE)
 #include <emmintrin.h>
 #define ECOGEAR_USE_SSE2 1
@@ -51,7 +65,12 @@
 /* A scheduling barrier (an empty asm with a memory clobber), tuned for GCC 12's register
  * allocation of the NEON tanh: it changes no result, only the order of the code. Other
  * compilers get nothing. */
+#if defined(__aarch64__)
+#define ECOGEAR_SCHED_BARRIER() ((void)0) /* 32 registers: no spills to avoid; a barrier only
+                                           * makes GCC reload the constants */
+#else
 #define ECOGEAR_SCHED_BARRIER() __asm__ volatile("" ::: "memory")
+#endif
 #else
 #define ECOGEAR_HOT_INLINE static inline
 #define ECOGEAR_NOINLINE static
@@ -128,9 +147,10 @@ static inline __m128 ecogear_rt_tanh_sse(__m128 x)
  * step, since VFMA overwrites its addend. With y = c*c,
  *   p = c * [(A1 + A3 y) + y^2 ((A5 + A7 y) + y^2 (A9 + A11 y + A13 y^2))]
  *   q = (B0 + B2 y) + y^2 (B4 + B6 y)
- * The quotient is a reciprocal estimate, one Newton step (16 bits), then one correction of
- * the quotient itself, t += r*(p - q*t), which squares the relative error. The error
- * against tanh is measured by the test suite under qemu. */
+ * On AArch32 the quotient is a reciprocal estimate, one Newton step (16 bits), then one
+ * correction of the quotient itself, t += r*(p - q*t), which squares the relative error; on
+ * AArch64 it is a true division (FDIV). The error against tanh is measured by the test suite
+ * under qemu for both. */
 typedef struct {
     float32x4_t lim, nlim, k0, k1, k2;
 } ecogear_rt_tanhq_k;
@@ -141,10 +161,16 @@ static inline ecogear_rt_tanhq_k ecogear_rt_tanhq_consts(void)
                                 ECOGEAR_TANH_A7, ECOGEAR_TANH_A9, ECOGEAR_TANH_A11,
                                 ECOGEAR_TANH_A13, ECOGEAR_TANH_B0, ECOGEAR_TANH_B2,
                                 ECOGEAR_TANH_B4, ECOGEAR_TANH_B6, 0.0f};
+    const float *kp = k;
     ecogear_rt_tanhq_k r;
-    r.k0 = vld1q_f32(k);
-    r.k1 = vld1q_f32(k + 4);
-    r.k2 = vld1q_f32(k + 8);
+#if ECOGEAR_A64 && defined(__GNUC__)
+    /* Hide the values from the optimiser: GCC 12 otherwise folds every lane broadcast into a
+     * constant-pool vector, reloaded for each use (ADRP + LDR instead of one DUP). */
+    __asm__("" : "+r"(kp));
+#endif
+    r.k0 = vld1q_f32(kp);
+    r.k1 = vld1q_f32(kp + 4);
+    r.k2 = vld1q_f32(kp + 8);
     r.lim = vdupq_n_f32(ECOGEAR_TANH_CLAMP);
     r.nlim = vnegq_f32(r.lim);
     return r;
@@ -157,20 +183,26 @@ static inline float32x4_t ecogear_rt_tanhq_with(float32x4_t x, const ecogear_rt_
     const float32x2_t b24 = vget_low_f32(k->k2), b6 = vget_high_f32(k->k2);
     const float32x4_t c = vmaxq_f32(vminq_f32(x, k->lim), k->nlim);
     const float32x4_t y = vmulq_f32(c, c), y2 = vmulq_f32(y, y);
-    float32x4_t e0 = vmlaq_lane_f32(vdupq_lane_f32(a13, 0), y, a13, 1);
-    float32x4_t e1 = vmlaq_lane_f32(vdupq_lane_f32(a57, 0), y, a57, 1);
-    float32x4_t e2 = vmlaq_lane_f32(vdupq_lane_f32(a911, 0), y, a911, 1);
-    float32x4_t f0 = vmlaq_lane_f32(vdupq_lane_f32(a13b0, 1), y, b24, 0);
-    float32x4_t f1 = vmlaq_lane_f32(vdupq_lane_f32(b24, 1), y, b6, 0);
-    float32x4_t p, q, r, t;
-    e2 = vmlaq_lane_f32(e2, y2, a13b0, 0);
-    e1 = vmlaq_f32(e1, y2, e2);
-    p = vmulq_f32(vmlaq_f32(e0, y2, e1), c);
-    q = vmlaq_f32(f0, y2, f1);
-    r = vrecpeq_f32(q);
-    r = vmulq_f32(r, vrecpsq_f32(q, r));
-    t = vmulq_f32(p, r);
-    return vfmaq_f32(t, r, vfmsq_f32(p, q, t));
+    float32x4_t e0 = ECOGEAR_VMLAQ_LANE(vdupq_lane_f32(a13, 0), y, a13, 1);
+    float32x4_t e1 = ECOGEAR_VMLAQ_LANE(vdupq_lane_f32(a57, 0), y, a57, 1);
+    float32x4_t e2 = ECOGEAR_VMLAQ_LANE(vdupq_lane_f32(a911, 0), y, a911, 1);
+    float32x4_t f0 = ECOGEAR_VMLAQ_LANE(vdupq_lane_f32(a13b0, 1), y, b24, 0);
+    float32x4_t f1 = ECOGEAR_VMLAQ_LANE(vdupq_lane_f32(b24, 1), y, b6, 0);
+    float32x4_t p, q;
+    e2 = ECOGEAR_VMLAQ_LANE(e2, y2, a13b0, 0);
+    e1 = ECOGEAR_VMLAQ(e1, y2, e2);
+    p = vmulq_f32(ECOGEAR_VMLAQ(e0, y2, e1), c);
+    q = ECOGEAR_VMLAQ(f0, y2, f1);
+#if ECOGEAR_A64
+    return vdivq_f32(p, q);
+#else
+    {
+        float32x4_t r = vrecpeq_f32(q), t;
+        r = vmulq_f32(r, vrecpsq_f32(q, r));
+        t = vmulq_f32(p, r);
+        return vfmaq_f32(t, r, vfmsq_f32(p, q, t));
+    }
+#endif
 }
 
 static inline float32x4_t ecogear_rt_tanhq(float32x4_t x)
@@ -181,8 +213,24 @@ static inline float32x4_t ecogear_rt_tanhq(float32x4_t x)
 #endif
 
 #if ECOGEAR_USE_NEON
-#if defined(__GNUC__) && !defined(__clang__)
-/* Four quads in one VLDM with post-increment. GCC 12 has no vld1q_f32_x4 on AArch32,
+#if ECOGEAR_A64 && defined(__GNUC__) && !defined(__clang__)
+/* AArch64, GCC: four quads in one post-indexed LD1. GCC 12 keeps vld1q_f32_x4's address in
+ * a register of its own per load (one ADD each, 1 in 5 instructions of a dense layer). */
+static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
+{
+    float32x4x4_t r;
+    __asm__("ld1 {%S0.4s - %V0.4s}, [%1], #64" : "=w"(r), "+r"(*p) : "m"(*(const float(*)[16]) * p));
+    return r;
+}
+#elif ECOGEAR_A64
+static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
+{
+    const float32x4x4_t r = vld1q_f32_x4(*p);
+    *p += 16;
+    return r;
+}
+#elif defined(__GNUC__) && !defined(__clang__)
+/* AArch32, GCC: four quads in one VLDM with post-increment. GCC 12 has no vld1q_f32_x4 on AArch32,
  * and for consecutive vld1q_f32 it puts every address in its own register (VLD1 takes no
  * immediate offset): 35 instead of 23 instructions per 64 multiply-adds. */
 static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
@@ -208,13 +256,35 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
 #define ECOGEAR_MLA16(A, W, X, L)                                                             \
     do {                                                                                      \
         const float32x4x4_t w_ = ecogear_rt_ld4q(&(W));                                       \
-        (A).val[0] = vmlaq_lane_f32((A).val[0], w_.val[0], X, L);                             \
-        (A).val[1] = vmlaq_lane_f32((A).val[1], w_.val[1], X, L);                             \
-        (A).val[2] = vmlaq_lane_f32((A).val[2], w_.val[2], X, L);                             \
-        (A).val[3] = vmlaq_lane_f32((A).val[3], w_.val[3], X, L);                             \
+        (A).val[0] = ECOGEAR_VMLAQ_LANE((A).val[0], w_.val[0], X, L);                         \
+        (A).val[1] = ECOGEAR_VMLAQ_LANE((A).val[1], w_.val[1], X, L);                         \
+        (A).val[2] = ECOGEAR_VMLAQ_LANE((A).val[2], w_.val[2], X, L);                         \
+        (A).val[3] = ECOGEAR_VMLAQ_LANE((A).val[3], w_.val[3], X, L);                         \
     } while (0)
 
 /* Four inputs x[0..3] (one quad) into the block's 16 (A) or 32 (A, B) accumulators. */
+#if ECOGEAR_A64
+/* A += (16 weights at W) * XQ[L]: FMLA by element of a quad, no lane extraction. */
+#define ECOGEAR_MLA16Q(A, W, XQ, L)                                                           \
+    do {                                                                                      \
+        const float32x4x4_t w_ = ecogear_rt_ld4q(&(W));                                       \
+        (A).val[0] = vfmaq_laneq_f32((A).val[0], w_.val[0], XQ, L);                           \
+        (A).val[1] = vfmaq_laneq_f32((A).val[1], w_.val[1], XQ, L);                           \
+        (A).val[2] = vfmaq_laneq_f32((A).val[2], w_.val[2], XQ, L);                           \
+        (A).val[3] = vfmaq_laneq_f32((A).val[3], w_.val[3], XQ, L);                           \
+    } while (0)
+#define ECOGEAR_MLA_X4(A, B, W, XQ, wide)                                                     \
+    do {                                                                                      \
+        ECOGEAR_MLA16Q(A, W, XQ, 0);                                                          \
+        if (wide) ECOGEAR_MLA16Q(B, W, XQ, 0);                                                \
+        ECOGEAR_MLA16Q(A, W, XQ, 1);                                                          \
+        if (wide) ECOGEAR_MLA16Q(B, W, XQ, 1);                                                \
+        ECOGEAR_MLA16Q(A, W, XQ, 2);                                                          \
+        if (wide) ECOGEAR_MLA16Q(B, W, XQ, 2);                                                \
+        ECOGEAR_MLA16Q(A, W, XQ, 3);                                                          \
+        if (wide) ECOGEAR_MLA16Q(B, W, XQ, 3);                                                \
+    } while (0)
+#else
 #define ECOGEAR_MLA_X4(A, B, W, XQ, wide)                                                     \
     do {                                                                                      \
         const float32x2_t xl_ = vget_low_f32(XQ), xh_ = vget_high_f32(XQ);                    \
@@ -227,6 +297,7 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
         ECOGEAR_MLA16(A, W, xh_, 1);                                                          \
         if (wide) ECOGEAR_MLA16(B, W, xh_, 1);                                                \
     } while (0)
+#endif
 
 /* A (and B if wide) += the block's weights times x[0..n); W advanced. Eight inputs per
  * iteration, then four, then one. `wide` is a literal, so the branches fold away. */
@@ -399,7 +470,13 @@ ECOGEAR_HOT_INLINE void ecogear_rt_dense(const float *w, const float *b, const f
 ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
 {
     int32_t i;
-#if ECOGEAR_USE_NEON
+#if ECOGEAR_A64
+    const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
+    for (i = 0; i < n; i += 8) {
+        vst1q_f32(y + i, ecogear_rt_tanhq_with(vld1q_f32(y + i), &k));
+        vst1q_f32(y + i + 4, ecogear_rt_tanhq_with(vld1q_f32(y + i + 4), &k));
+    }
+#elif ECOGEAR_USE_NEON
     const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
     /* Four quads per iteration, one after the other: the empty asm keeps GCC from
      * interleaving them, which runs out of registers and spills. */
@@ -477,14 +554,42 @@ static inline void ecogear_rt_dot2(const float *r0, const float *r1, const float
     z[1] = s1 + bias[1];
 }
 
-/* b + row . x, for an odd row out. */
+/* bias + row . x, for an odd row out: the lane order of ecogear_rt_dot2's sums. */
 static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, float bias)
 {
-    float z[2], b[2];
-    b[0] = bias;
-    b[1] = bias;
-    ecogear_rt_dot2(row, row, x, n, b, z);
-    return z[0];
+    int32_t i = 0;
+    float s = 0.0f;
+#if ECOGEAR_USE_NEON
+    const int32_t n16 = n - n % 16;
+    const float *p = row, *px = x;
+    float32x4_t a = vdupq_n_f32(0.0f);
+    float32x2_t h;
+    for (i = 0; i < n16; i += 16) {
+        const float32x4x4_t v = ecogear_rt_ld4q(&px);
+        const float32x4x4_t w = ecogear_rt_ld4q(&p);
+        a = vfmaq_f32(a, w.val[0], v.val[0]);
+        a = vfmaq_f32(a, w.val[1], v.val[1]);
+        a = vfmaq_f32(a, w.val[2], v.val[2]);
+        a = vfmaq_f32(a, w.val[3], v.val[3]);
+    }
+    h = vadd_f32(vget_low_f32(a), vget_high_f32(a));
+    s = vget_lane_f32(vpadd_f32(h, h), 0);
+    i = n16;
+#elif ECOGEAR_USE_SSE2
+    const int32_t n4 = n - n % 4;
+    __m128 a = _mm_setzero_ps(), lo;
+    for (i = 0; i < n4; i += 4) {
+        a = _mm_add_ps(a, _mm_mul_ps(_mm_loadu_ps(row + i), _mm_loadu_ps(x + i)));
+    }
+    /* lo = (a_0 + a_2, a_1 + a_3, ..), then lane 0 + lane 1 */
+    lo = _mm_add_ps(a, _mm_movehl_ps(a, a));
+    s = _mm_cvtss_f32(_mm_add_ps(lo, _mm_shuffle_ps(lo, lo, _MM_SHUFFLE(1, 1, 1, 1))));
+    i = n4;
+#endif
+    for (; i < n; ++i) {
+        s = row[i] * x[i] + s;
+    }
+    return s + bias;
 }
 
 /* Input guard: 1 if every speed[k] lies in [0, top] and every accel[k] in [-amax, amax];

@@ -154,14 +154,32 @@ def train_main(argv: Sequence[str] | None = None) -> int:
 
 
 def codegen_main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="ecogear-codegen",
-                                description="Generate the C controller from model.onnx.")
-    p.add_argument("--model", metavar="DIR", required=True, help="folder from ecogear-train")
-    p.add_argument("--target", choices=("arm", "host"), default="arm")
+    from .codegen.targets import TARGETS
+
+    p = argparse.ArgumentParser(
+        prog="ecogear-codegen",
+        description="Generate the C controller: the network from model.onnx (--controller nn) "
+                    "or the exact DP MPC from a config (--controller dp).")
+    p.add_argument("--controller", choices=("nn", "dp"), default="nn",
+                   help="nn: the trained network (needs --model); dp: the exact MPC (needs no "
+                        "model: --config/--preset)")
+    p.add_argument("--model", metavar="DIR", help="folder from ecogear-train (--controller nn)")
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (--controller dp)")
+    p.add_argument("--preset", choices=sorted(PRESETS),
+                   help="base configuration (--controller dp; default: default)")
+    p.add_argument("--target", choices=tuple(TARGETS), default="arm",
+                   help="what --build builds for: " + "; ".join(
+                       f"{t.name}: {t.description}" for t in TARGETS.values()))
     p.add_argument("--out", metavar="OUT", required=True, help="output folder (replaced)")
-    p.add_argument("--prefix", help="C symbol prefix (default: codegen.prefix of the model)")
+    p.add_argument("--prefix", help="C symbol prefix (default: codegen.prefix of the config)")
     p.add_argument("--build", action="store_true", help="configure and build with CMake")
     args = p.parse_args(argv)
+    if args.controller == "nn" and args.model is None:
+        p.error("--controller nn needs --model DIR")
+    if args.controller == "nn" and (args.config or args.preset):
+        p.error("--config/--preset: the network's config is its manifest's (--controller nn)")
+    if args.controller == "dp" and args.model is not None:
+        p.error("--model: the DP needs no model, only a config (--controller dp)")
 
     def body() -> int:
         import shlex
@@ -169,10 +187,13 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
         from .codegen.generate import generate
 
         command = shlex.join(["ecogear-codegen", *(argv if argv is not None else sys.argv[1:])])
-        res = generate(Path(args.model), Path(args.out), args.target, args.prefix, args.build,
-                       command)
+        cfg = load_config(args.config, args.preset or "default") \
+            if args.controller == "dp" else None
+        res = generate(Path(args.model) if args.model else None, Path(args.out), args.target,
+                       args.prefix, args.build, command, controller=args.controller, cfg=cfg)
         state = "unchanged (inputs hash match)" if res["unchanged"] else "written"
-        print(f"{args.out}: {res['prefix']} controller for {args.target}, {state}"
+        what = "DP MPC" if args.controller == "dp" else "network"
+        print(f"{args.out}: {res['prefix']} controller ({what}) for {args.target}, {state}"
               + (", built in build/" if args.build else ""))
         return 0
 
@@ -180,10 +201,13 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
 
 
 def bench_main(argv: Sequence[str] | None = None) -> int:
+    from .codegen.targets import CROSS
+
     p = argparse.ArgumentParser(
         prog="ecogear-bench",
-        description="Per-call cost of the generated C (host timing, ARM instruction count), "
-                    "ctypes, ONNX Runtime, PyTorch, the DP and Bonmin, in one run.")
+        description="Per-call cost of the generated C, network and DP MPC (host timing, "
+                    "instruction counts on each cross target), ctypes, ONNX Runtime, PyTorch, "
+                    "the Python DP and Bonmin, in one run.")
     p.add_argument("--model", metavar="DIR", required=True, help="folder from ecogear-train")
     p.add_argument("--config", metavar="FILE",
                    help="TOML configuration the model must belong to (default: its manifest's)")
@@ -192,8 +216,11 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--windows", action="append", metavar="NAME|CSV",
                    help="cycle the benchmark windows come from; repeatable (default: nedc, "
                         "wltc3b, udds)")
+    p.add_argument("--target", action="append", metavar="NAME",
+                   help="cross target to measure both routines on; repeatable (default: "
+                        "every cross target: " + ", ".join(CROSS) + ")")
     p.add_argument("--work", metavar="DIR",
-                   help="where the host and ARM builds go (default: a temporary folder)")
+                   help="where the builds go (default: a temporary folder)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--markdown", metavar="PATH", help="write the table as Markdown")
     args = p.parse_args(argv)
@@ -214,7 +241,12 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
 
         cfg = (load_config(args.config, args.preset or "default")
                if args.config or args.preset else None)
-        opts = {"windows": args.windows, "cfg": cfg}
+        for t in args.target or ():
+            if t not in CROSS:
+                raise EcogearError(f"--target: {t!r} is not a cross target (one of "
+                                   f"{', '.join(CROSS)})")
+        opts = {"windows": args.windows, "cfg": cfg,
+                "targets": tuple(dict.fromkeys(args.target or CROSS))}
         if args.work:
             res = run_bench(model, Path(args.work), log, **opts)
         else:

@@ -75,11 +75,15 @@ def build_controller(name: str, ctx: Context):
             ctx.tuned_rule, _ = tune_rules(ctx.vehicle, ctx.training_problems(), ctx.costs,
                                            tick)
         return RuleController(ctx.vehicle, ctx.tuned_rule, "rule-tuned")
-    if name in ("nn", "c") and ctx.costs.dwell_steps > 1:
-        raise EcogearError(f"--controller {name}: problem.min_dwell_s = "
-                           f"{cfg.problem.min_dwell_s:g}: the network and the generated C do "
-                           "not honour a minimum dwell (dp, bonmin and the rules do); set it "
-                           "to 0")
+    def no_dwell(what: str) -> None:
+        if ctx.costs.dwell_steps > 1:
+            raise EcogearError(f"--controller {name}: problem.min_dwell_s = "
+                               f"{cfg.problem.min_dwell_s:g}: {what} does not honour a minimum "
+                               "dwell (dp, bonmin, the rules and the generated DP routine do); "
+                               "set it to 0")
+
+    if name == "nn":
+        no_dwell("the network")
     if name == "nn":
         if ctx.model_dir is None:
             raise EcogearError("--controller nn: needs --model DIR")
@@ -97,6 +101,17 @@ def build_controller(name: str, ctx: Context):
             raise EcogearError(f"{lib.path}: built for horizon {lib.horizon} and "
                                f"{lib.num_gears} gears, the config has "
                                f"{cfg.problem.horizon} and {ctx.vehicle.num_gears}")
+        if lib.is_dp:
+            from .codegen.dp import dp_hash
+
+            if ctx.model_dir is not None:
+                raise EcogearError(f"{lib.path}: the generated DP MPC needs no --model")
+            if lib.model_hash != dp_hash(cfg):
+                raise EcogearError(f"{lib.path}: generated from another config (sha256 "
+                                   f"{lib.model_hash[3:15]}) than this run's "
+                                   f"({cfg.digest()[:12]})")
+            return ctrl
+        no_dwell("the generated network")
         if ctx.model_dir is not None:
             from .nn.artifacts import read_manifest
 

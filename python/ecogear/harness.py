@@ -49,6 +49,13 @@ class CLib:
         self.model_hash = model_hash().decode()
         self.preview = json.loads(preview().decode())
         self.path = path
+        # Only in a DP routine: the DP itself, with the held steps for a minimum dwell.
+        self._dp_solve = getattr(self.lib, f"{prefix}_dp_solve", None)
+        if self._dp_solve is not None:
+            self._dp_solve.argtypes = [fp, fp, fp, ctypes.c_int32, ctypes.c_int32,
+                                       ctypes.POINTER(ctypes.c_int32),
+                                       ctypes.POINTER(ctypes.c_double)]
+            self._dp_solve.restype = ctypes.c_int
         # Only for a measured-signals preview: the routine's own predictor.
         self._predict = getattr(self.lib, f"{prefix}_predict", None)
         self._step_measured = getattr(self.lib, f"{prefix}_step_measured", None)
@@ -58,6 +65,23 @@ class CLib:
             self._step_measured.argtypes = [ctypes.c_float, ctypes.c_float, fp, ctypes.c_int32,
                                             ctypes.POINTER(ctypes.c_int32)]
             self._step_measured.restype = ctypes.c_int
+
+    @property
+    def is_dp(self) -> bool:
+        """The exact MPC routine (ecogear-codegen --controller dp), not a network."""
+        return self._dp_solve is not None
+
+    def dp_solve(self, speed: np.ndarray, accel: np.ndarray, gear: int, held_steps: int,
+                 grade: np.ndarray | None = None) -> tuple[int, np.ndarray, float]:
+        """(status, plan, objective J) of PREFIX_dp_solve."""
+        s, a, g = self._f32(speed), self._f32(accel), self._grade(grade)
+        plan = np.full(self.horizon, -1, np.int32)
+        obj = ctypes.c_double(float("nan"))
+        fp = ctypes.POINTER(ctypes.c_float)
+        st = self._dp_solve(s.ctypes.data_as(fp), a.ctypes.data_as(fp), g.ctypes.data_as(fp),
+                            gear, held_steps, plan.ctypes.data_as(ctypes.POINTER(ctypes.c_int32)),
+                            ctypes.byref(obj))
+        return int(st), plan, float(obj.value)
 
     @property
     def has_predictor(self) -> bool:
@@ -125,7 +149,11 @@ class CController:
                          and self.lib.preview == preview.describe())
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
-        if self.measured:
+        if self.lib.is_dp and not self.measured:  # the DP honours the dwell: pass held steps
+            st, plan, _ = self.lib.dp_solve(window.speed_mps, window.accel_mps2, gear,
+                                            held_steps, window.grade)
+            g = int(plan[0])
+        elif self.measured:
             st, g = self.lib.step_measured(window.speed_now, window.accel_last, gear,
                                            window.grade)
         else:

@@ -1,6 +1,7 @@
 """Measurements of the generated C itself: the host benchmark executable (wall time, warm
-and cold), x86 instructions per call under callgrind, and on the ARM build executed guest
-instructions per call under qemu-user, per-window counts, section sizes and stack."""
+and cold), x86 instructions per call under callgrind, and on a cross build (a target of
+ecogear.codegen.targets) executed guest instructions per call under its emulator, per-window
+counts, section sizes and stack."""
 
 from __future__ import annotations
 
@@ -15,9 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..codegen.targets import TARGETS
 from ..errors import EcogearError
 
-QEMU = ["qemu-arm", "-cpu", "cortex-a15", "-singlestep", "-d", "exec,nochain"]
+# qemu logs one line per executed guest instruction with these (checked against a TCG
+# instruction-count plugin)
+EXEC_LOG = ["-singlestep", "-d", "exec,nochain"]
 
 
 def _run(cmd: list[str], timeout: float = 600) -> subprocess.CompletedProcess:
@@ -51,7 +55,7 @@ def callgrind_per_call(bench_exe: Path, calls: tuple[int, int] = (1000, 2000)) -
     return (totals[1] - totals[0]) / (calls[1] - calls[0])
 
 
-def _trace(exe: Path, args: list[str], dfilter: str | None = None,
+def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
            stdin: Path | None = None) -> Iterator[bytes]:
     """The lines of qemu's single-step exec log, one per executed guest instruction,
     streamed through a FIFO so nothing large touches disk."""
@@ -61,20 +65,27 @@ def _trace(exe: Path, args: list[str], dfilter: str | None = None,
              else contextlib.nullcontext(subprocess.DEVNULL)) as src:
         fifo = Path(tmp) / "exec.fifo"
         os.mkfifo(fifo)
-        proc = subprocess.Popen(QEMU + extra + ["-D", str(fifo), str(exe), *args], stdin=src,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        emulator = list(TARGETS[target].emulator)
+        try:
+            proc = subprocess.Popen(emulator + EXEC_LOG + extra + ["-D", str(fifo), str(exe),
+                                                                  *args], stdin=src,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        except FileNotFoundError:
+            raise EcogearError(f"{emulator[0]}: not installed (see README set-up)") from None
         with open(fifo, "rb") as f:
             for line in f:
                 if line.startswith(b"Trace"):
                     yield line
         if proc.wait() != 0:
-            raise EcogearError(f"qemu-arm {exe} failed: {proc.stderr.read().decode()}")
+            raise EcogearError(f"{emulator[0]} {exe} failed: {proc.stderr.read().decode()}")
 
 
-def qemu_per_call(bench_exe: Path, calls: tuple[int, int] = (64, 320)) -> float:
+def qemu_per_call(bench_exe: Path, target: str = "arm",
+                  calls: tuple[int, int] = (64, 320)) -> float:
     """Executed guest instructions per call of the whole benchmark program (the routine plus
     the benchmark loop's few instructions), by differencing two call counts."""
-    counts = [sum(1 for _ in _trace(bench_exe, [str(n), "--count-only"])) for n in calls]
+    counts = [sum(1 for _ in _trace(bench_exe, [str(n), "--count-only"], target))
+              for n in calls]
     return (counts[1] - counts[0]) / (calls[1] - calls[0])
 
 
@@ -93,13 +104,14 @@ def step_symbol(prefix: str, use_grade: bool) -> str:
     return f"{prefix}_step_graded" if use_grade else f"{prefix}_step"
 
 
-def controller_text_range(bench_exe: Path, lib: Path, prefix: str,
+def controller_text_range(bench_exe: Path, lib: Path, prefix: str, target: str = "arm",
                           step: str | None = None) -> tuple[int, int, int]:
     """(start, end, entry of the step routine) of the controller's code in the static
     benchmark."""
     step = step or f"{prefix}_step"
-    own = {s[2] for s in _symbols("arm-linux-gnueabihf-nm", lib)}
-    placed = [s for s in _symbols("arm-linux-gnueabihf-nm", bench_exe) if s[2] in own]
+    nm = TARGETS[target].tools + "nm"
+    own = {s[2] for s in _symbols(nm, lib)}
+    placed = [s for s in _symbols(nm, bench_exe) if s[2] in own]
     entry = [s[0] for s in placed if s[2] == step]
     if not placed or not entry:
         raise EcogearError(f"{bench_exe}: no {step} symbol")
@@ -107,18 +119,20 @@ def controller_text_range(bench_exe: Path, lib: Path, prefix: str,
     return (min(s[0] for s in placed) & ~1, max(s[0] + s[1] for s in placed), entry[0] & ~1)
 
 
-def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int,
+def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int, target: str = "arm",
                     args: list[str] | None = None, stdin: Path | None = None,
                     step: str | None = None) -> np.ndarray:
     """Instructions executed inside the controller for each of `calls` consecutive calls of
-    a static ARM program linking it (by default the benchmark: window i % W): the exec log
-    is filtered to the controller's code and split at each entry of PREFIX_step."""
-    lo, hi, entry = controller_text_range(bench_exe, lib, prefix, step)
+    a static program for the target linking it (by default the benchmark: window i % W):
+    the exec log is filtered to the controller's code and split at each entry of
+    PREFIX_step."""
+    lo, hi, entry = controller_text_range(bench_exe, lib, prefix, target, step)
     args = [str(calls), "--count-only"] if args is None else args
-    marker = f"/{entry:08x}/".encode()
+    width = 16 if TARGETS[target].processor == "aarch64" else 8  # qemu's PC field
+    marker = f"/{entry:0{width}x}/".encode()
     per_call: list[int] = []
     n = -1
-    for line in _trace(bench_exe, args, f"0x{lo:x}..0x{hi - 1:x}", stdin):
+    for line in _trace(bench_exe, args, target, f"0x{lo:x}..0x{hi - 1:x}", stdin):
         if marker in line:
             if n >= 0:
                 per_call.append(n)
@@ -132,9 +146,9 @@ def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int,
     return np.array(per_call)
 
 
-def arm_sections(lib: Path) -> dict[str, int]:
+def sections(lib: Path, target: str = "arm") -> dict[str, int]:
     """Bytes per section kind summed over the static library's objects."""
-    out = _run(["arm-linux-gnueabihf-size", "-A", str(lib)]).stdout
+    out = _run([TARGETS[target].tools + "size", "-A", str(lib)]).stdout
     sizes = {"text": 0, "rodata": 0, "data": 0, "bss": 0}
     for line in out.splitlines():
         p = line.split()

@@ -1,6 +1,6 @@
-"""One benchmark run: generate and build the controller for the host and the ARM target,
-then measure every method on this machine and the same windows (see ecogear.bench.native
-and ecogear.bench.methods)."""
+"""One benchmark run: generate and build both routines (the network and the exact DP MPC)
+for the host and every cross target, then measure every method on this machine and the same
+windows (see ecogear.bench.native and ecogear.bench.methods)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import casadi
 import numpy as np
 
 from ..codegen.generate import bench_windows, generate
+from ..codegen.targets import CROSS, TARGETS
 from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, load_cycle
 from ..nn.artifacts import check_matches, load_net, read_manifest
@@ -39,11 +40,34 @@ def _cpu() -> str:
     return platform.processor() or "unknown"
 
 
+def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str) -> dict:
+    """One routine on one cross target: executed instructions per call (whole benchmark
+    program, differenced), per window inside the controller, section sizes and stack."""
+    t = TARGETS[target]
+    lib = build / f"lib{prefix}_controller.a"
+    per_window = native.qemu_per_window(build / f"{prefix}_bench", lib, prefix, windows, target,
+                                        step=step)
+    sections = native.sections(lib, target)
+    stack = native.max_stack(build, prefix, step)
+    return {
+        "instructions_per_call": native.qemu_per_call(build / f"{prefix}_bench", target),
+        "controller_instructions_per_call": {
+            "min": int(per_window.min()), "median": float(np.median(per_window)),
+            "max": int(per_window.max()), "windows": int(len(per_window))},
+        "sections_bytes": sections,
+        "text_rodata_bytes": sections["text"] + sections["rodata"],
+        "data_bss_bytes": sections["data"] + sections["bss"],
+        "max_stack_bytes": stack["step_path_bytes"], "stack_frames": stack["frames"],
+        "target": t.description, "emulator": " ".join(t.emulator),
+        "compiler": f"{t.cc}, -O2 {t.flags}"}
+
+
 def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
               counts: dict[str, int] | None = None, windows: Sequence[str] | None = None,
-              cfg: Config | None = None) -> dict:
+              cfg: Config | None = None, targets: Sequence[str] = CROSS) -> dict:
     """windows: the cycles the benchmark windows come from (default: the bundled three);
-    cfg: a config the model must belong to (else the manifest's)."""
+    cfg: a config the model must belong to (else the manifest's); targets: the cross
+    targets both routines (network and DP) are measured on."""
     n = {"ctypes": 20000, "onnxruntime": 5000, "pytorch": 3000, "dp_python": 1000,
          "bonmin": 60, **(counts or {})}
     manifest = read_manifest(model_dir)  # a damaged folder fails here, before any build
@@ -59,19 +83,21 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
                 for c in windows]
     speed, accel, gears = bench_windows(problems)
 
-    builds = {}
-    for target in ("host", "arm"):
-        log(f"generate + build {target}")
-        out = work / f"c_{target}"
-        generate(model_dir, out, target, None, True,
-                 shlex.join(["ecogear-bench", "--model", str(model_dir)]), windows)
-        builds[target] = out / "build"
-    host, arm = builds["host"], builds["arm"]
+    command = shlex.join(["ecogear-bench", "--model", str(model_dir)])
+    builds: dict[tuple[str, str], Path] = {}
+    for controller in ("nn", "dp"):
+        for target in ("host", *targets):
+            log(f"generate + build {controller} for {target}")
+            out = work / (f"c_{target}" if controller == "nn" else f"dp_{target}")
+            generate(model_dir, out, target, None, True, command, windows, controller, cfg)
+            builds[controller, target] = out / "build"
+    host = builds["nn", "host"]
 
     res: dict = {"machine": {"cpu": _cpu(), "platform": platform.platform(),
                              "python": platform.python_version(), "casadi": casadi.__version__,
                              "cores": os.cpu_count()},
-                 "windows": int(len(speed)), "window_cycles": windows, "methods": {}}
+                 "windows": int(len(speed)), "window_cycles": windows,
+                 "targets": list(targets), "methods": {}}
     m = res["methods"]
     log("c_host: generated benchmark (warm, cold) and callgrind")
     t = native.host_timing(host / f"{prefix}_bench")
@@ -81,30 +107,20 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
                    "x86_instructions_per_call": native.callgrind_per_call(
                        host / f"{prefix}_bench")}
     res["machine"]["cpu_seen_by_c"] = t["cpu"]
-
-    log("c_arm: instructions per call under qemu-arm -cpu cortex-a15, sizes, stack")
-    lib = arm / f"lib{prefix}_controller.a"
+    log("dp_c: the exact MPC routine (vehicle table + DP), host timing and callgrind")
+    dp_host = builds["dp", "host"]
+    t = native.host_timing(dp_host / f"{prefix}_bench")
+    m["dp_c"] = {"ns_per_call": t["ns_per_call"], "cold_ns_per_call": t["cold_ns_per_call"],
+                 "batch": t["batch"], "batches": t["batches"],
+                 "x86_instructions_per_call": native.callgrind_per_call(
+                     dp_host / f"{prefix}_bench")}
     step = native.step_symbol(prefix, bool(manifest["network"]["use_grade"]))
-    per_window = native.qemu_per_window(arm / f"{prefix}_bench", lib, prefix, len(speed),
-                                        step=step)
-    sections = native.arm_sections(lib)
-    stack = native.max_stack(arm, prefix, step)
-    m["c_arm"] = {
-        "instructions_per_call": native.qemu_per_call(arm / f"{prefix}_bench"),
-        "controller_instructions_per_call": {
-            "min": int(per_window.min()), "median": float(np.median(per_window)),
-            "max": int(per_window.max()), "windows": int(len(per_window))},
-        "sections_bytes": sections,
-        "text_rodata_bytes": sections["text"] + sections["rodata"],
-        "data_bss_bytes": sections["data"] + sections["bss"],
-        "max_stack_bytes": stack["step_path_bytes"], "stack_frames": stack["frames"],
-        "compiler": "arm-linux-gnueabihf-gcc, -O2 -mcpu=cortex-a15 -mfpu=neon-vfpv4 "
-                    "-mfloat-abi=hard"}
-
-    log("dp_c: the exact MPC (vehicle table + DP) in C, host timing and ARM count")
-    t = native.host_timing(host / f"{prefix}_dp_bench")
-    m["dp_c"] = {"ns_per_call": t["ns_per_call"], "batch": t["batch"], "batches": t["batches"],
-                 "arm_instructions_per_call": native.qemu_per_call(arm / f"{prefix}_dp_bench")}
+    for target in targets:
+        log(f"c_{target}, dp_{target}: instructions per call under "
+            f"{' '.join(TARGETS[target].emulator)}, sizes, stack")
+        m[f"c_{target}"] = cross_entry(builds["nn", target], prefix, target, len(speed), step)
+        m[f"dp_{target}"] = cross_entry(builds["dp", target], prefix, target, len(speed),
+                                        f"{prefix}_step")
 
     net = load_net(model_dir)
     x = window_features(speed, accel, gears, net.spec)

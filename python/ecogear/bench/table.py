@@ -37,12 +37,14 @@ def format_bench(res: dict, markdown: bool = False) -> str:
     cold_ratio = cold["median"] / m["c_host"]["ns_per_call"]["median"]
     rows.insert(1, ["c_host cold cache (16 MiB evicted before each call)", _t(cold["median"]),
                     _t(cold["p99"]), _t(cold["max"]), f"{cold_ratio:,.1f}", ""])
-    a = m["c_arm"]
     nn = paper["nn_microautobox_ms"]
-    cw = a["controller_instructions_per_call"]
-    rows.append(["c_arm: Cortex-A15 under qemu, instructions per call",
-                 f"{a['instructions_per_call']:,.0f}", "", "", "",
-                 f"{nn['mean']:g} / {nn['max']:g} ms on the target"])
+    for target in res["targets"]:
+        for kind, what in (("c", "network"), ("dp", "DP MPC")):
+            a = m[f"{kind}_{target}"]
+            rows.append([f"{kind}_{target}: {what} on {target} (qemu), instructions per call",
+                         f"{a['instructions_per_call']:,.0f}", "", "", "",
+                         f"{nn['mean']:g} / {nn['max']:g} ms on the target"
+                         if (kind, target) == ("c", "arm") else ""])
     lines = []
     if markdown:
         lines.append("| " + " | ".join(head) + " |")
@@ -53,15 +55,19 @@ def format_bench(res: dict, markdown: bool = False) -> str:
         lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)))
         lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     lines.append("")
+    for target in res["targets"]:
+        for kind in ("c", "dp"):
+            a = m[f"{kind}_{target}"]
+            cw = a["controller_instructions_per_call"]
+            lines.append(
+                f"{kind}_{target}: {a['instructions_per_call']:,.0f} executed instructions per "
+                f"call of the benchmark program (two call counts differenced); inside the "
+                f"routine {cw['min']:,}-{cw['max']:,} (median {cw['median']:,.0f}) over the "
+                f"{cw['windows']} windows; .text+.rodata {a['text_rodata_bytes']:,} B, "
+                f".data+.bss {a['data_bss_bytes']:,} B, stack {a['max_stack_bytes']:,} B.")
     lines.append(
-        f"c_arm: {a['instructions_per_call']:,.0f} executed instructions per call of the "
-        f"benchmark program (two call counts differenced); inside the controller "
-        f"{cw['min']:,}-{cw['max']:,} (median {cw['median']:,.0f}) over the "
-        f"{cw['windows']} windows; .text+.rodata {a['text_rodata_bytes']:,} B, .data+.bss "
-        f"{a['data_bss_bytes']:,} B, stack {a['max_stack_bytes']:,} B.")
-    lines.append(
-        f"dp_c: the exact MPC of a window (vehicle table and DP, double precision) in "
-        f"{m['dp_c']['arm_instructions_per_call']:,.0f} Cortex-A15 instructions per call.")
+        f"dp_c: the exact MPC routine (vehicle table and DP, double precision), "
+        f"{m['dp_c']['x86_instructions_per_call']:,.0f} x86-64 instructions per call.")
     lines.append(
         f"c_host: {m['c_host']['x86_instructions_per_call']:,.0f} x86-64 instructions per call "
         f"(callgrind); {m['c_host']['compiler']} {m['c_host']['flags']} on "

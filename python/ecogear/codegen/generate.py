@@ -1,5 +1,6 @@
 """`ecogear-codegen`: model.onnx + manifest.json -> C sources, self-test, benchmark, ECU task
-example and a CMake project; optionally configured and built for the host or the ARM target.
+example and a CMake project; optionally configured and built for the host or a cross target
+(ecogear.codegen.targets).
 It reads nothing else of the model folder (a user motor map's copy aside): the golden
 logits come from ONNX Runtime on model.onnx, whose weights must match the manifest's hash.
 
@@ -41,6 +42,7 @@ from ..problem import CycleProblem, costs_from
 from ..resources import runtime_dir, templates_dir
 from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
 from .ir import GraphIR, blocked, pad, padded, read_graph
+from .targets import CROSS, TARGETS
 
 # Self-test bound on a logit: TOL_LOGIT plus what an error of TOL_HIDDEN in every last hidden
 # activation can move it, ||W_out[r]||_1 * TOL_HIDDEN (a tanh output's float32 error is
@@ -80,7 +82,7 @@ def _env() -> jinja2.Environment:
                               lstrip_blocks=True, keep_trailing_newline=True)
 
 
-def _sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, ...]:
+def sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, ...]:
     """`count` windows spread evenly over the cycles, as the controller sees them (the
     problems' preview): float32 (speed, accel), (count, N), and the measured signals
     (speed now, last acceleration), (count,)."""
@@ -102,7 +104,7 @@ def bench_windows(problems: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The benchmark's windows (float32 speed, accel, (BENCH_WINDOWS, N)) and current gears
     (window w starts in gear w % G, as the C benchmark does); ecogear-bench gives the other
     methods the same ones."""
-    sp, ac, _, _ = _sample_windows(problems, BENCH_WINDOWS, 2)
+    sp, ac, _, _ = sample_windows(problems, BENCH_WINDOWS, 2)
     return sp, ac, np.arange(len(sp)) % problems[0].vehicle.num_gears
 
 
@@ -141,10 +143,33 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
     last_in = hidden[-1]["n_pad"]
     w_out = np.zeros((n * g, last_in), np.float32)
     w_out[:, : last.weight.shape[1]] = last.weight
+    margin = float(manifest["controller"]["shift_margin"])
+    ctx = physics_context(cfg, vehicle, manifest["preview"], n, g, manifest["weights_sha256"],
+                          manifest["config_sha256"], command)
+    ctx.update({
+        "controller": "nn", "use_grade": use_grade,
+        "margin": margin, "margin_lit": lit(margin), "num_inputs": ir.num_inputs,
+        "hidden": hidden, "last_in": last_in,
+        "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
+        "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
+        "b_out_text": lits(last.bias),
+        "b_first_text": [", ".join(lit(v) for v in with_margin(last.bias[:g], cur, margin))
+                         for cur in range(g)],
+        "tol_logit": format(TOL_LOGIT, "g"), "tol_hidden": format(TOL_HIDDEN, "g"),
+        "tol_margin": format(TOL_MARGIN, "g"),
+        "tol_rows": ", ".join(lit(TOL_LOGIT + TOL_HIDDEN * float(np.abs(row).sum()))
+                              for row in last.weight),
+    })
+    return ctx
+
+
+def physics_context(cfg: Config, vehicle: Vehicle, preview_desc: dict, n: int, g: int,
+                    weights_hash: str, config_hash: str, command: str) -> dict:
+    """What every generated controller shares: provenance, sizes, the preview and its
+    predictor, the vehicle and motor constants of the step model and the DP's costs."""
     v, mot, pr = cfg.vehicle, cfg.motor, cfg.problem
     costs = costs_from(cfg)
     preview = preview_from(cfg, vehicle.top_speed_mps)
-    margin = float(manifest["controller"]["shift_margin"])
     measured = {}
     if preview.measured:
         gains = preview.gains()
@@ -154,19 +179,12 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
                                    "decay": f"{cfg.preview.decay_per_s:g}^((k+1) dt)"}[
                                        preview.model]}
     return {
-        "preview": manifest["preview"], "measured": preview.measured, **measured,
-        "preview_json": json.dumps(manifest["preview"], sort_keys=True).replace('"', '\\"'),
-        "margin": margin, "margin_lit": lit(margin),
-        "version": __version__, "weights_hash": manifest["weights_sha256"],
-        "config_hash": manifest["config_sha256"], "command": command,
+        "preview": preview_desc, "measured": preview.measured, **measured,
+        "preview_json": json.dumps(preview_desc, sort_keys=True).replace('"', '\\"'),
+        "version": __version__, "weights_hash": weights_hash,
+        "config_hash": config_hash, "command": command,
         "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
-        "num_inputs": ir.num_inputs,
-        "dt": dlit(pr.dt_s), "hidden": hidden, "last_in": last_in,
-        "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
-        "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
-        "b_out_text": lits(last.bias),
-        "b_first_text": [", ".join(lit(v) for v in with_margin(last.bias[:g], cur, margin))
-                         for cur in range(g)],
+        "dt": dlit(pr.dt_s), "use_grade": False,
         "top_speed": lit(vehicle.top_speed_mps),
         # constants the Python model and the C step model share (one source: ecogear)
         "standstill": dlit(STANDSTILL_MPS), "limit_tol": dlit(LIMIT_TOL),
@@ -175,20 +193,17 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         "delta_m": dlit(v.rotating_mass_factor * v.mass_kg), "aero": dlit(v.aero_coeff_kg_per_m),
         "road": dlit(v.mass_kg * v.gravity_mps2 * v.rolling_resistance),
         "mg": dlit(v.mass_kg * v.gravity_mps2), "rolling": dlit(v.rolling_resistance),
-        "use_grade": use_grade, "max_grade": lit(MAX_GRADE)[:-1],
+        "max_grade": lit(MAX_GRADE)[:-1],
         "wheel_r": dlit(v.wheel_radius_m), "eta": dlit(v.transmission_efficiency),
         "w_max": dlit(vehicle.motor.max_speed), "t_peak": dlit(mot.peak_torque_nm),
         "p_peak": dlit(mot.peak_power_w),
         "ratios": ", ".join(dlit(r) for r in vehicle.ratios),
-        # the exact MPC in C (dp_bench.c.j2): motor polynomial and costs
-        "rho": [", ".join(dlit(x) for x in row) for row in vehicle.motor.poly.rho],
+        # the exact MPC in C (dp_controller.c.j2): motor polynomial and costs
+        "rho_grid": [[dlit(x) for x in row] for row in vehicle.motor.poly.rho],
         "torque_scale": dlit(vehicle.motor.poly.torque_scale),
         "speed_scale": dlit(vehicle.motor.poly.speed_scale),
         "shift_cost": dlit(costs.shift_cost_j), "dwell": costs.dwell_steps,
-        "tol_logit": format(TOL_LOGIT, "g"), "tol_hidden": format(TOL_HIDDEN, "g"),
-        "tol_margin": format(TOL_MARGIN, "g"),
-        "tol_rows": ", ".join(lit(TOL_LOGIT + TOL_HIDDEN * float(np.abs(row).sum()))
-                              for row in last.weight),
+        "D": max(costs.dwell_steps, 1),
     }
 
 
@@ -205,17 +220,10 @@ def _reference_logits(model: onnx.ModelProto, x: np.ndarray) -> np.ndarray:
 
 
 def _golden(model: onnx.ModelProto, spec: NetSpec, vehicle: Vehicle, problems: list, n: int,
-            g: int, margin: float, bench_problems: list) -> dict:
-    """Golden vectors from PyTorch for the self-test, windows for the benchmark, and a trace
-    for the ECU task example."""
-    sp, ac, now, last = _sample_windows(problems, GOLDEN_WINDOWS, 1)
-    # Every other window on a climb or descent (a grade ramp within +-25 %), so the shield's
-    # grade and a grade network's input are tested; the rest flat.
-    rng = np.random.default_rng(3)
-    grade = np.zeros_like(sp)
-    ramp = rng.uniform(-0.25, 0.25, (len(sp), 2)).astype(np.float32)
-    grade[1::2] = np.linspace(ramp[1::2, 0], ramp[1::2, 1], n, axis=1)
-    grade = grade.astype(np.float32)
+            g: int, margin: float) -> dict:
+    """Golden vectors from ONNX Runtime for the self-test."""
+    sp, ac, now, last = sample_windows(problems, GOLDEN_WINDOWS, 1)
+    grade = golden_grades(len(sp), n)
     # Every window with every current gear, in one batch.
     gears = np.tile(np.arange(g), len(sp))
     x = window_features(np.repeat(sp, g, 0), np.repeat(ac, g, 0), gears, spec,
@@ -238,29 +246,92 @@ def _golden(model: onnx.ModelProto, spec: NetSpec, vehicle: Vehicle, problems: l
             "expect_status": 0 if chosen == int(np.argmax(z0[i])) else 2,
             "margin": lit(top[-1] - top[-2]), "logits": ", ".join(lit(v) for v in z[i].ravel()),
         })
-    bs, ba, bg = bench_windows(bench_problems)
     return {
         "cases": cases,
-        "nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
-        "steep_row": ", ".join(["0.0f"] * (n - 1) + [lit(np.nextafter(np.float32(MAX_GRADE),
-                                                                    np.float32(1)))]),
+        **guard_rows(n),
+    }
+
+
+def golden_grades(count: int, n: int) -> np.ndarray:
+    """Every other golden window on a climb or descent (a grade ramp within +-25 %), so the
+    grade checks and the grade's effect are tested; the rest flat."""
+    rng = np.random.default_rng(3)
+    grade = np.zeros((count, n), np.float32)
+    ramp = rng.uniform(-0.25, 0.25, (count, 2)).astype(np.float32)
+    grade[1::2] = np.linspace(ramp[1::2, 0], ramp[1::2, 1], n, axis=1)
+    return grade.astype(np.float32)
+
+
+def guard_rows(n: int) -> dict:
+    """The self-tests' bad inputs: a NaN last step and a grade just beyond the limit."""
+    return {"nan_row": ", ".join(["0.0f"] * (n - 1) + ["(float)NAN"]),
+            "steep_row": ", ".join(["0.0f"] * (n - 1) + [lit(np.nextafter(np.float32(MAX_GRADE),
+                                                                        np.float32(1)))])}
+
+
+def bench_context(bench_problems: list, problems: list) -> dict:
+    """The benchmark's windows and the ECU task example's trace (the first ECE-15 elementary
+    cycle, 195 s, of the first problem)."""
+    bs, ba, bg = bench_windows(bench_problems)
+    return {
         "window_gears": ", ".join(str(k) for k in bg),
         "windows": [{"speed": ", ".join(lit(v) for v in bs[k]),
                      "accel": ", ".join(lit(v) for v in ba[k])} for k in range(len(bs))],
-        # the first ECE-15 elementary cycle (195 s)
         "ecu_trace": ", ".join(lit(v) for v in problems[0].cycle.speed_mps[:196]),
     }
 
 
+# template -> generated file, for every controller, then per controller
 FILES = {
-    "controller.h.j2": "{p}_controller.h", "controller.c.j2": "{p}_controller.c",
-    "weights.h.j2": "{p}_weights.h", "weights.c.j2": "{p}_weights.c",
-    "selftest.c.j2": "{p}_selftest.c", "bench.c.j2": "{p}_bench.c",
-    "dp_bench.c.j2": "{p}_dp_bench.c",
+    "controller.h.j2": "{p}_controller.h", "bench.c.j2": "{p}_bench.c",
     "ecu_task.c.j2": "{p}_ecu_task.c", "CMakeLists.txt.j2": "CMakeLists.txt",
-    "arm-cortex-a15.cmake.j2": "cmake/arm-cortex-a15.cmake",
     "count_instructions.cmake.j2": "cmake/count_instructions.cmake",
 }
+CONTROLLER_FILES = {
+    "nn": {"controller.c.j2": "{p}_controller.c", "weights.h.j2": "{p}_weights.h",
+           "weights.c.j2": "{p}_weights.c", "selftest.c.j2": "{p}_selftest.c"},
+    "dp": {"dp_controller.c.j2": "{p}_controller.c", "dp_selftest.c.j2": "{p}_selftest.c"},
+}
+
+
+def render_files(ctx: dict) -> dict[str, str]:
+    """Every generated file from one template context: the controller's own, the shared
+    ones, one CMake toolchain file per cross target (so one generated folder builds for any
+    of them) and the C runtime."""
+    env = _env()
+    p = ctx["prefix"]
+    files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
+    out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in files.items()}
+    for name in CROSS:
+        t = TARGETS[name]
+        out[f"cmake/{t.toolchain}"] = env.get_template("toolchain.cmake.j2").render(**ctx, t=t)
+    for f in runtime_dir().glob("*.h"):
+        out[f"runtime/{f.name}"] = f.read_text(encoding="utf-8")
+    return out
+
+
+def with_prefix(cfg: Config, prefix: str | None) -> Config:
+    """cfg with codegen.prefix replaced by --prefix, if given."""
+    if prefix is None:
+        return cfg
+    import dataclasses
+
+    if not prefix.isidentifier() or not prefix.isascii():
+        raise EcogearError(f"--prefix: not a C identifier: {prefix!r}")
+    return dataclasses.replace(cfg, codegen=dataclasses.replace(cfg.codegen, prefix=prefix))
+
+
+def golden_problems(cfg: Config, vehicle: Vehicle,
+                    bench_cycles: Sequence[str]) -> tuple[list, list]:
+    """The bundled cycles as the routine will see them (NEDC first), for the golden windows:
+    from its own predictor for a measured-signals preview, else the true windows (any window
+    is a valid input); and the benchmark's cycles."""
+    preview = preview_from(cfg, vehicle.top_speed_mps)
+    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon,
+                             preview if preview.measured else None) for c in BUNDLED]
+    bench = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
+             for c in bench_cycles]
+    return problems, bench
 
 
 def render(model_dir: Path, prefix: str | None, command: str,
@@ -268,13 +339,8 @@ def render(model_dir: Path, prefix: str | None, command: str,
     """The generated files and their reuse stamp. bench_cycles: where the benchmark's
     windows come from (default: the bundled cycles)."""
     model, manifest = load_onnx(model_dir)
-    cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config", model_dir)
-    if prefix is not None:
-        import dataclasses
-
-        if not prefix.isidentifier() or not prefix.isascii():
-            raise EcogearError(f"--prefix: not a C identifier: {prefix!r}")
-        cfg = dataclasses.replace(cfg, codegen=dataclasses.replace(cfg.codegen, prefix=prefix))
+    cfg = with_prefix(config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
+                                       model_dir), prefix)
     ir = read_graph(model, f"{model_dir}/model.onnx")
     digest = weights_digest([(layer.weight, layer.bias) for layer in ir.layers],
                             ir.softargmax_k)
@@ -283,27 +349,17 @@ def render(model_dir: Path, prefix: str | None, command: str,
                            f"weights in model.onnx ({digest[:12]})")
     vehicle = Vehicle(cfg)
     ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
-    # Golden windows as the routine will see them: from its own predictor for a
-    # measured-signals preview, else the true windows (any window is a valid input).
-    preview = preview_from(cfg, vehicle.top_speed_mps)
-    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon,
-                             preview if preview.measured else None)
-                for c in BUNDLED]  # nedc first
     bench_cycles = list(bench_cycles or BUNDLED)
-    bench_problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
-                      for c in bench_cycles]
+    problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
     net = manifest["network"]
     spec = NetSpec(net["horizon"], net["num_gears"], tuple(net["hidden"]),
                    net["softargmax_k"], net["use_grade"])
-    ctx.update(_golden(model, spec, vehicle, problems, ctx["N"], ctx["G"], ctx["margin"],
-                       bench_problems))
-    env = _env()
+    ctx.update(_golden(model, spec, vehicle, problems, ctx["N"], ctx["G"], ctx["margin"]))
+    ctx.update(bench_context(bench_problems, problems))
     p = ctx["prefix"]
-    out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in FILES.items()}
-    for f in runtime_dir().glob("*.h"):
-        out[f"runtime/{f.name}"] = f.read_text(encoding="utf-8")
-    return out, {"prefix": p, "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
-                 "weights_sha256": ctx["weights_hash"]}
+    return render_files(ctx), {"prefix": p, "controller": "nn",
+                               "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
+                               "weights_sha256": ctx["weights_hash"]}
 
 
 # Left out of the reuse stamp (as acados keeps a list of fields out of its hash): the
@@ -348,17 +404,28 @@ def _run(cmd: list[str]) -> None:
 def build(out: Path, target: str) -> None:
     bdir = out / "build"
     cmd = ["cmake", "-S", str(out), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"]
-    if target == "arm":
-        cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={(out / 'cmake' / 'arm-cortex-a15.cmake').resolve()}")
+    t = TARGETS[target]
+    if t.cross:
+        cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={(out / 'cmake' / t.toolchain).resolve()}")
     _run(cmd)
     _run(["cmake", "--build", str(bdir), "-j", "2"])
 
 
-def generate(model_dir: Path, out: Path, target: str, prefix: str | None, do_build: bool,
-             command: str, bench_cycles: Sequence[str] | None = None) -> dict:
+def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None, do_build: bool,
+             command: str, bench_cycles: Sequence[str] | None = None, controller: str = "nn",
+             cfg: Config | None = None) -> dict:
+    """Renders the network of model_dir (controller "nn") or the DP MPC of cfg ("dp") into
+    OUT, and builds it for `target` if asked."""
     if out.exists() and not out.is_dir():
         raise EcogearError(f"--out: {out} exists and is not a folder")
-    files, stamp = render(model_dir, prefix, command, bench_cycles)
+    if controller == "dp":
+        from .dp import render_dp
+
+        assert cfg is not None
+        files, stamp = render_dp(cfg, prefix, command, bench_cycles)
+    else:
+        assert model_dir is not None
+        files, stamp = render(model_dir, prefix, command, bench_cycles)
     stamp["target"] = target
     stamp_path = out / ".ecogear-codegen.json"
     try:

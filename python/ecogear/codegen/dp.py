@@ -1,0 +1,88 @@
+"""`ecogear-codegen --controller dp`: the exact MPC (vehicle table + DP, as
+ecogear.solvers.dp) as a C routine behind the network's header and API, from a config alone.
+Its self-test checks the plan and objective against the Python DP on golden windows."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Config
+from ..cycles import BUNDLED
+from ..preview import preview_from
+from ..problem import costs_from
+from ..solvers.dp import solve_dp
+from ..vehicle import Vehicle
+from .generate import (
+    GOLDEN_WINDOWS,
+    bench_context,
+    dlit,
+    golden_grades,
+    golden_problems,
+    guard_rows,
+    inputs_digest,
+    lit,
+    physics_context,
+    render_files,
+    sample_windows,
+    with_prefix,
+)
+
+# The objective must agree with Python's to this relative error (the same double operations
+# in another order; measured: below 1e-15).
+TOL_OBJECTIVE = 1e-12
+
+
+def dp_hash(cfg: Config) -> str:
+    """What PREFIX_model_hash returns for a DP routine: "dp:" and the config's digest."""
+    return "dp:" + cfg.digest()
+
+
+def _golden(vehicle: Vehicle, cfg: Config, problems: list, n: int, g: int) -> list[dict]:
+    """Golden windows (every other on a grade) with every current gear and, with a minimum
+    dwell, each held count: the Python DP's plan and objective on the same float32 inputs."""
+    costs = costs_from(cfg)
+    sp, ac, now, last = sample_windows(problems, GOLDEN_WINDOWS, 1)
+    grade = golden_grades(len(sp), n)
+    d = max(costs.dwell_steps, 1)
+    cases = []
+    for k in range(len(sp)):
+        t = vehicle.step_table(sp[k].astype(np.float64), ac[k].astype(np.float64),
+                               grade[k].astype(np.float64))
+        for gear in range(g):
+            for held in sorted({1, d}):
+                plan, obj = solve_dp(t.energy_j, t.allowed, gear, costs, held)
+                cases.append({
+                    "speed": ", ".join(lit(v) for v in sp[k]),
+                    "accel": ", ".join(lit(v) for v in ac[k]),
+                    "grade": ", ".join(lit(v) for v in grade[k]), "flat": not grade[k].any(),
+                    "now": lit(now[k]), "last": lit(last[k]), "gear": gear, "held": held,
+                    "plan": ", ".join(str(int(x)) for x in plan), "objective": dlit(obj)})
+    return cases
+
+
+def render_dp(cfg: Config, prefix: str | None, command: str,
+              bench_cycles: Sequence[str] | None = None) -> tuple[dict[str, str], dict]:
+    """The generated files of the DP routine and their reuse stamp."""
+    cfg = with_prefix(cfg, prefix)
+    vehicle = Vehicle(cfg)
+    n, g = cfg.problem.horizon, vehicle.num_gears
+    preview = preview_from(cfg, vehicle.top_speed_mps)
+    ctx = physics_context(cfg, vehicle, preview.describe(), n, g, dp_hash(cfg), cfg.digest(),
+                          command)
+    bench_cycles = list(bench_cycles or BUNDLED)
+    problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
+    ctx.update(controller="dp", num_inputs=0, cases=_golden(vehicle, cfg, problems, n, g),
+               tol_objective=format(TOL_OBJECTIVE, "g"), **guard_rows(n),
+               **bench_context(bench_problems, problems))
+    p = ctx["prefix"]
+    inputs = {"controller": "dp", "config": cfg.to_dict()}
+    if cfg.motor.map_csv:  # the map's contents, not only its name
+        path = Path(cfg.base_dir) / cfg.motor.map_csv
+        inputs["map_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return render_files(ctx), {"prefix": p, "controller": "dp",
+                               "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
+                               "weights_sha256": ctx["weights_hash"]}
