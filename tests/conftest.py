@@ -14,8 +14,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Tests that need one of these train a model or build C: they are the slow lane. Develop with
 # `pytest -m "not slow"`; CI runs everything.
-SLOW_FIXTURES = {"trained_model", "host", "arm", "decay_model", "decay_host", "decay_arm",
-                 "grade_model", "grade_host", "grade_arm", "bench"}
+SLOW_FIXTURES = {"trained_model", "host", "arm", "aarch64", "decay_model", "decay_host",
+                 "decay_arm", "grade_model", "grade_host", "grade_arm", "bench", "dp_builds",
+                 "dwell_dp"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -91,11 +92,14 @@ def host(trained_model, tmp_path_factory):
     return _generate(trained_model, tmp_path_factory, "host")
 
 
-def host_and_arm_lines(host_exe: Path, arm_exe: Path, stdin: Path) -> tuple[list, list]:
-    """stdout lines of the same program built for the host and for ARM (run under
-    qemu-arm -cpu cortex-a15), both fed `stdin`."""
+def host_and_target_lines(host_exe: Path, arm_exe: Path, stdin: Path,
+                       target: str = "arm") -> tuple[list, list]:
+    """stdout lines of the same program built for the host and for a cross target (run under
+    its qemu, e.g. qemu-arm -cpu cortex-a15), both fed `stdin`."""
+    from ecogear.codegen.targets import TARGETS
+
     out = []
-    for cmd in ([str(host_exe)], ["qemu-arm", "-cpu", "cortex-a15", str(arm_exe)]):
+    for cmd in ([str(host_exe)], [*TARGETS[target].emulator, str(arm_exe)]):
         with open(stdin) as f:
             r = subprocess.run(cmd, stdin=f, capture_output=True, text=True, check=True,
                                timeout=600)
@@ -104,9 +108,13 @@ def host_and_arm_lines(host_exe: Path, arm_exe: Path, stdin: Path) -> tuple[list
 
 
 def _need_cross_tools() -> None:
-    """The cross toolchain and qemu must be there: fail, not skip."""
-    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm", "arm-linux-gnueabihf-nm"):
-        assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
+    """Every cross toolchain and its qemu must be there: fail, not skip."""
+    from ecogear.codegen.targets import CROSS, TARGETS
+
+    for name in CROSS:
+        t = TARGETS[name]
+        for tool in (t.cc, t.tools + "nm", t.emulator[0]):
+            assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
 
 
 def _train_with(tmp_path_factory, name: str, toml: str) -> Path:
@@ -126,6 +134,31 @@ def arm(trained_model, tmp_path_factory):
     """The same for the Cortex-A15."""
     _need_cross_tools()
     return _generate(trained_model, tmp_path_factory, "arm")
+
+
+@pytest.fixture(scope="session")
+def aarch64(trained_model, tmp_path_factory):
+    """The same for the Cortex-A53 (AArch64)."""
+    _need_cross_tools()
+    return _generate(trained_model, tmp_path_factory, "aarch64")
+
+
+def generate_dp(out: Path, target: str, *extra: str) -> Path:
+    """The DP MPC routine generated and built for `target` (extra: --config/--preset)."""
+    r = run_cli("ecogear-codegen", "--controller", "dp", *extra, "--target", target, "--out",
+                str(out), "--build")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="session")
+def dp_builds(tmp_path_factory):
+    """The default config's DP routine for the host and every cross target."""
+    from ecogear.codegen.targets import TARGETS
+
+    _need_cross_tools()
+    root = tmp_path_factory.mktemp("dp")
+    return {t: generate_dp(root / t, t) for t in TARGETS}
 
 
 DECAY_MARGIN = 0.5  # fixed, so the margin code path is exercised whatever tuning would pick

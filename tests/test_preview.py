@@ -24,7 +24,7 @@ from ecogear.sim import simulate
 from ecogear.solvers.rules import RuleController, RuleParams
 from ecogear.vehicle import Vehicle
 
-from .conftest import DECAY_MARGIN, host_and_arm_lines, run_cli
+from .conftest import DECAY_MARGIN, host_and_target_lines, run_cli
 
 C_DIR = Path(__file__).parent / "c"
 ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
@@ -346,7 +346,7 @@ def test_every_gear_from_measured_signals_matches_python_on_host_and_arm(
     subprocess.run(ARM_CC + [f"-I{decay_arm}", str(C_DIR / "predict_all.c"),
                              str(decay_arm / "build" / "libecogear_controller.a"), "-o", str(a)],
                    check=True)
-    lines_h, lines_a = host_and_arm_lines(h, a, rec)
+    lines_h, lines_a = host_and_target_lines(h, a, rec)
     assert len(lines_h) == len(rows) == len(lines_a)
     assert lines_h == lines_a
     net, manifest = load_model(decay_model)

@@ -22,12 +22,9 @@ from ecogear.harness import CLib
 from ecogear.problem import CycleProblem
 from ecogear.vehicle import Vehicle
 
-from .conftest import cli_argv, host_and_arm_lines, run_cli
+from .conftest import cli_argv, host_and_target_lines, run_cli
 
 C_DIR = Path(__file__).parent / "c"
-ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
-          "-mcpu=cortex-a15", "-mfpu=neon-vfpv4",
-          "-mfloat-abi=hard", "-static"]
 TOP = 230 / 3.6
 
 
@@ -217,37 +214,50 @@ def windows_file(tmp_path_factory):
     return path, len(rows)
 
 
-def _gears_programs(host: Path, arm: Path, tmp: Path) -> tuple[Path, Path]:
-    h, a = tmp / "gears_host", tmp / "gears_arm"
+def target_cc(target: str) -> list[str]:
+    """The cross compiler command of a target, as its toolchain file sets it, static."""
+    from ecogear.codegen.targets import TARGETS
+
+    t = TARGETS[target]
+    return [t.cc, "-std=c99", "-O2", "-fno-math-errno", *t.flags.split(), "-static"]
+
+
+def _gears_programs(host: Path, cross: Path, tmp: Path, target: str) -> tuple[Path, Path]:
+    h, a = tmp / "gears_host", tmp / f"gears_{target}"
     subprocess.run(["gcc", "-std=c99", "-O2", "-fno-math-errno", f"-I{host}",
                     f"-I{host / 'runtime'}",
                     str(C_DIR / "gears_all.c"), str(host / "ecogear_controller.c"),
                     str(host / "ecogear_weights.c"), "-o", str(h)], check=True)
-    subprocess.run(ARM_CC + [f"-I{arm}", str(C_DIR / "gears_all.c"),
-                             str(arm / "build" / "libecogear_controller.a"), "-o", str(a)],
-                   check=True)
+    subprocess.run(target_cc(target) + [f"-I{cross}", str(C_DIR / "gears_all.c"),
+                                        str(cross / "build" / "libecogear_controller.a"),
+                                        "-o", str(a)], check=True)
     return h, a
 
 
-def test_same_gear_on_host_and_arm_for_every_window(host, arm, windows_file, tmp_path):
+@pytest.mark.parametrize("target", ["arm", "aarch64"])
+def test_same_gear_on_host_and_target_for_every_window(host, target, windows_file, tmp_path,
+                                                       request):
     path, n = windows_file
-    h, a = _gears_programs(host, arm, tmp_path)
-    lines_h, lines_a = host_and_arm_lines(h, a, path)
+    h, a = _gears_programs(host, request.getfixturevalue(target), tmp_path, target)
+    lines_h, lines_a = host_and_target_lines(h, a, path, target)
     assert len(lines_h) == n == len(lines_a)
     differ = [i for i, (x, y) in enumerate(zip(lines_h, lines_a, strict=True)) if x != y]
-    print(f"{n} windows x gears: host and ARM differ on {len(differ)}")
+    print(f"{n} windows x gears: host and {target} differ on {len(differ)}")
     assert not differ
 
 
-def test_instruction_count_barely_varies_over_every_window(host, arm, windows_file, tmp_path):
+@pytest.mark.parametrize("target", ["arm", "aarch64"])
+def test_instruction_count_barely_varies_over_every_window(host, target, windows_file,
+                                                           tmp_path, request):
     path, n = windows_file
-    _, a = _gears_programs(host, arm, tmp_path)
-    counts = qemu_per_window(a, arm / "build" / "libecogear_controller.a", "ecogear", n,
-                             args=[], stdin=path)
+    cross = request.getfixturevalue(target)
+    _, a = _gears_programs(host, cross, tmp_path, target)
+    counts = qemu_per_window(a, cross / "build" / "libecogear_controller.a", "ecogear", n,
+                             target, args=[], stdin=path)
     lo, hi = int(counts.min()), int(counts.max())
-    print(f"instructions per ecogear_step over {n} calls: min {lo}, median "
+    print(f"instructions per ecogear_step on {target} over {n} calls: min {lo}, median "
           f"{np.median(counts):.0f}, max {hi} ({100 * (hi - lo) / lo:.2f} % spread)")
-    assert hi <= 1.015 * lo  # measured 0.64 %: room for another shield branch
+    assert hi <= 1.015 * lo  # measured 0.64 % (arm): room for another shield branch
 
 
 def test_model_with_a_user_motor_map_carries_it(tmp_path):

@@ -4,8 +4,9 @@
   result (so the bound covers all 2.2e9 finite floats below 10 in magnitude); from 10.0 to
   inf it is exactly 1.0 (every 4096th float32 checked), as torch.tanh; plus the special
   values. The SSE2 path must give bit-identical results on every non-negative one.
-- ARM: the NEON path under qemu-arm -cpu cortex-a15, on every 17th float32 of [0, 10) and
-  their negatives (1.3e8 inputs, 50 s), against double-precision tanh."""
+- ARM: the NEON paths under qemu (AArch32 on a Cortex-A15, AArch64 on a Cortex-A53), on
+  every 17th float32 of [0, 10) and their negatives (1.3e8 inputs, about 50 s each), against
+  double-precision tanh."""
 
 import ctypes
 import shutil
@@ -105,18 +106,23 @@ def test_tanh_special_values(tmp_path):
 
 
 @pytest.mark.slow
-def test_neon_tanh_sampled_under_qemu(tmp_path):
-    for tool in ("arm-linux-gnueabihf-gcc", "qemu-arm"):
+@pytest.mark.parametrize("target", ["arm", "aarch64"])
+def test_neon_tanh_sampled_under_qemu(target, tmp_path):
+    """AArch32 (VMLA, reciprocal estimate) and AArch64 (FMLA, FDIV) NEON paths."""
+    from ecogear.codegen.targets import TARGETS
+
+    t = TARGETS[target]
+    for tool in (t.cc, t.emulator[0]):
         assert shutil.which(tool), f"{tool} missing: run scripts/install.sh"
     exe = tmp_path / "tanh_sweep"
-    subprocess.run(["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
-                    "-mcpu=cortex-a15", "-mfpu=neon-vfpv4", "-mfloat-abi=hard", "-static",
-                    f"-I{runtime_dir()}", str(SWEEP), "-o", str(exe), "-lm"], check=True)
-    r = subprocess.run(["qemu-arm", "-cpu", "cortex-a15", str(exe), "17"], capture_output=True,
-                       text=True, timeout=900, check=True)
+    subprocess.run([t.cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", *t.flags.split(),
+                    "-static", f"-I{runtime_dir()}", str(SWEEP), "-o", str(exe), "-lm"],
+                   check=True)
+    r = subprocess.run([*t.emulator, str(exe), "17"], capture_output=True, text=True,
+                       timeout=900, check=True)
     f = r.stdout.split()
     stats = dict(zip(f[0::2], f[1::2], strict=False))
-    print(r.stdout.strip())
+    print(target, r.stdout.strip())
     assert int(stats["inputs"]) > 1.2e8
     assert int(stats["out_of_range"]) == 0 and int(stats["not_odd"]) == 0
     assert float(stats["max_abs_error"]) <= MAX_ABS_ERROR

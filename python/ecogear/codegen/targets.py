@@ -20,7 +20,7 @@ class Target:
     toolchain: str | None = None  # OUT/cmake/<toolchain>, None on the host
     system: str = "Linux"  # CMAKE_SYSTEM_NAME
     processor: str = ""
-    clang_triple: str = ""  # clang --target= for the same code
+    clang_triple: str = ""  # clang --target= for the same code (finds Debian's cross libc)
     bare_metal: bool = False
 
     @property
@@ -34,7 +34,7 @@ TARGETS: dict[str, Target] = {t.name: t for t in (
            "arm-linux-gnueabihf-gcc", "arm-linux-gnueabihf-",
            "-mcpu=cortex-a15 -mfpu=neon-vfpv4 -mfloat-abi=hard",
            ("qemu-arm", "-cpu", "cortex-a15"), "arm-cortex-a15.cmake", processor="armv7l",
-           clang_triple="armv7a-linux-gnueabihf"),
+           clang_triple="arm-linux-gnueabihf"),
     Target("aarch64", "ARM Cortex-A53, AArch64 NEON (NXP S32G / Renesas R-Car class)",
            "aarch64-linux-gnu-gcc", "aarch64-linux-gnu-", "-mcpu=cortex-a53",
            ("qemu-aarch64", "-cpu", "cortex-a53"), "aarch64-cortex-a53.cmake",

@@ -1,0 +1,136 @@
+"""`ecogear-codegen --controller dp`: the exact MPC as a generated routine behind the
+network's API. Its self-test on the host and under qemu on every cross target; through ctypes
+the same plan and objective as ecogear.solvers.dp on every window of the bundled cycles from
+every gear (and, with a minimum dwell and 3 gears, every held count); in closed loop the same
+gears as the Python DP; and the refusals of a routine used with another config or a model."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from ecogear.codegen.targets import TARGETS
+from ecogear.config import load_config
+from ecogear.cycles import BUNDLED, load_cycle
+from ecogear.harness import CLib
+from ecogear.problem import CycleProblem, costs_from
+from ecogear.solvers.dp import solve_dp
+from ecogear.vehicle import Vehicle
+
+from .conftest import generate_dp, run_cli
+
+DWELL_TOML = ("[vehicle]\ngear_ratios = [4.2, 2.5, 1.6]\n"
+              "[problem]\nmin_dwell_s = 3.0\nshift_cost_j = 800.0\n")
+
+
+@pytest.fixture(scope="module")
+def dwell_dp(tmp_path_factory):
+    """A 3-gear vehicle with a 3 s minimum dwell: its config file and host DP routine."""
+    root = tmp_path_factory.mktemp("dwell")
+    cfg = root / "dwell.toml"
+    cfg.write_text(DWELL_TOML)
+    return cfg, generate_dp(root / "host", "host", "--config", str(cfg))
+
+
+@pytest.mark.parametrize("target", list(TARGETS))
+def test_dp_selftest_on_every_target(target, dp_builds):
+    exe = dp_builds[target] / "build" / "ecogear_selftest"
+    cmd = [*TARGETS[target].emulator, str(exe)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "96 cases" in r.stdout and "0 failures" in r.stdout
+
+
+def _check_windows(lib: CLib, cfg, every: int, helds: list[int]) -> int:
+    """Plan and objective of the C DP against solve_dp on the float32 windows; returns the
+    number of (window, gear, held) cases compared."""
+    vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    rng = np.random.default_rng(0)
+    n = 0
+    for name in BUNDLED:
+        p = CycleProblem(load_cycle(name), vehicle, cfg.problem.horizon)
+        for t in range(0, p.num_steps, every):
+            w = p.window(t)
+            sp, ac = w.speed_mps.astype(np.float32), w.accel_mps2.astype(np.float32)
+            # every 7th window on a grade ramp within +-20 %
+            gr = (np.linspace(*rng.uniform(-0.2, 0.2, 2), len(sp)).astype(np.float32)
+                  if t % 7 == 0 else np.zeros(len(sp), np.float32))
+            table = vehicle.step_table(sp.astype(float), ac.astype(float), gr.astype(float))
+            for gear in range(vehicle.num_gears):
+                for held in helds:
+                    plan, obj = solve_dp(table.energy_j, table.allowed, gear, costs, held)
+                    st, c_plan, c_obj = lib.dp_solve(sp, ac, gear, held, gr)
+                    assert st == 0
+                    assert list(c_plan) == list(plan), (name, t, gear, held)
+                    assert abs(c_obj - obj) <= 1e-12 * max(1.0, abs(obj)), (name, t, c_obj, obj)
+                    n += 1
+    return n
+
+
+def test_dp_routine_is_the_python_dp_on_every_window(dp_builds):
+    lib = CLib(dp_builds["host"] / "build" / "libecogear_controller.so")
+    assert lib.is_dp and lib.num_inputs == 0
+    n = _check_windows(lib, load_config(), 1, [1])
+    assert n == 2 * sum(len(load_cycle(c).speed_mps) - 1 for c in BUNDLED)
+
+
+def test_dp_routine_with_dwell_and_three_gears(dwell_dp):
+    cfg_file, out = dwell_dp
+    cfg = load_config(str(cfg_file))
+    lib = CLib(out / "build" / "libecogear_controller.so")
+    assert lib.num_gears == 3
+    assert _check_windows(lib, cfg, 5, [1, 2, 3]) > 2500
+
+
+def test_dp_routine_in_closed_loop_decides_as_the_python_dp(dwell_dp, tmp_path):
+    """With the dwell honoured (held steps passed through PREFIX_dp_solve): every gear of
+    every step the same on NEDC."""
+    cfg_file, out = dwell_dp
+    js = tmp_path / "e.json"
+    r = run_cli("ecogear-eval", "--config", str(cfg_file), "--cycle", "nedc", "--controller",
+                "dp", "--controller", "c", "--c-lib",
+                str(out / "build" / "libecogear_controller.so"), "--json", str(js))
+    assert r.returncode == 0, r.stderr
+    ctl = json.loads(js.read_text())["cycles"]["nedc"]["controllers"]
+    assert ctl["c"]["differs_from_dp"] == 0.0
+    assert ctl["c"]["energy_kwh"] == ctl["dp"]["energy_kwh"]
+    assert ctl["c"]["shifts"] == ctl["dp"]["shifts"]
+
+
+def test_dp_routine_refuses_another_config_or_a_model(dp_builds, trained_model, tmp_path):
+    so = str(dp_builds["host"] / "build" / "libecogear_controller.so")
+    other = tmp_path / "van.toml"
+    other.write_text("[vehicle]\nmass_kg = 2600.0\n")
+    r = run_cli("ecogear-eval", "--config", str(other), "--cycle", "nedc", "--controller", "c",
+                "--c-lib", so)
+    assert r.returncode == 2 and "generated from another config" in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    r = run_cli("ecogear-eval", "--cycle", "nedc", "--controller", "c", "--c-lib", so,
+                "--model", str(trained_model))
+    assert r.returncode == 2 and "the generated DP MPC needs no --model" in r.stderr
+
+
+def test_codegen_controller_arguments(tmp_path, trained_model):
+    r = run_cli("ecogear-codegen", "--controller", "dp", "--model", str(trained_model),
+                "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "--model: the DP needs no model" in r.stderr
+    r = run_cli("ecogear-codegen", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "--controller nn needs --model DIR" in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_dp_regeneration_is_a_noop_and_follows_the_config(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[problem]\nshift_cost_j = 900.0\n")
+    args = ["ecogear-codegen", "--controller", "dp", "--config", str(cfg), "--target", "host",
+            "--out", str(tmp_path / "g")]
+    first = run_cli(*args)
+    assert first.returncode == 0 and "written" in first.stdout, first.stderr
+    assert "shift cost 900.0 J" in (tmp_path / "g" / "ecogear_controller.c").read_text()
+    again = run_cli(*args)
+    assert again.returncode == 0 and "unchanged" in again.stdout
+    cfg.write_text("[problem]\nshift_cost_j = 950.0\n")
+    changed = run_cli(*args)
+    assert changed.returncode == 0 and "written" in changed.stdout
+    assert "shift cost 950.0 J" in (tmp_path / "g" / "ecogear_controller.c").read_text()

@@ -1,0 +1,73 @@
+"""The cross targets beyond the Cortex-A15: the AArch64 build (NEON with FMLA) under
+qemu-aarch64, and every target's generated sources (network and DP) built with clang
+(`--target=` triples, so the code is not tied to GCC: the inline-asm loads are GCC-only and
+clang takes their intrinsic fallback). Host/target agreement over every window is in
+test_reliability; the tanh sweep per NEON path in test_tanh."""
+
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from ecogear.codegen.targets import CROSS, TARGETS
+
+
+def _run(target: str, exe: Path) -> subprocess.CompletedProcess:
+    t = TARGETS[target]
+    return subprocess.run([*t.emulator, str(exe)], capture_output=True, text=True, timeout=300)
+
+
+def test_aarch64_selftest_and_ecu_task_under_qemu(aarch64):
+    r = _run("aarch64", aarch64 / "build" / "ecogear_selftest")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 failures" in r.stdout
+    r = _run("aarch64", aarch64 / "build" / "ecogear_ecu_task")
+    assert r.returncode == 0 and "ecu task: 195 ticks" in r.stdout
+    kind = subprocess.run(["file", str(aarch64 / "build" / "ecogear_selftest")],
+                          capture_output=True, text=True).stdout
+    assert "ARM aarch64" in kind
+
+
+def test_aarch64_uses_the_a64_neon_kernels(aarch64):
+    """The dense layers are FMLA by element fed by post-indexed four-register LD1s: the
+    AArch32 path (VLDM) cannot assemble here, and the portable path has neither."""
+    dis = subprocess.run(["aarch64-linux-gnu-objdump", "-d",
+                          str(aarch64 / "build" / "libecogear_controller.a")],
+                         capture_output=True, text=True, check=True).stdout
+    # (loops: 128 in the object as built today, a 16-input block body is 64)
+    assert len(re.findall(r"fmla\s+v\d+\.4s, v\d+\.4s, v\d+\.s\[\d\]", dis)) >= 64
+    assert re.search(r"ld1\s+\{v\d+\.4s-v\d+\.4s\}, \[x\d+\], #64", dis)
+    assert "fdiv\tv" in dis  # the tanh divides
+
+
+def _clang(target: str, src: Path, out: Path, files: list[str]) -> Path:
+    t = TARGETS[target]
+    cmd = ["clang", "-std=c99", "-O2", "-fno-math-errno", "-Wall", "-Wextra", "-Werror",
+           f"-I{src}", f"-I{src / 'runtime'}"]
+    if t.cross:
+        cmd += [f"--target={t.clang_triple}", *t.flags.split(), "-static"]
+    exe = out / f"selftest_{target}"
+    subprocess.run(cmd + [str(src / f) for f in files] + ["-o", str(exe), "-lm"], check=True,
+                   capture_output=True, text=True)
+    return exe
+
+
+@pytest.mark.parametrize("target", ["host", *CROSS])
+def test_network_builds_and_passes_with_clang(target, host, tmp_path):
+    exe = _clang(target, host, tmp_path, ["ecogear_selftest.c", "ecogear_controller.c",
+                                          "ecogear_weights.c"])
+    r = _run(target, exe) if target != "host" else subprocess.run(
+        [str(exe)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 failures" in r.stdout
+
+
+@pytest.mark.parametrize("target", ["host", *CROSS])
+def test_dp_builds_and_passes_with_clang(target, dp_builds, tmp_path):
+    exe = _clang(target, dp_builds["host"], tmp_path,
+                 ["ecogear_selftest.c", "ecogear_controller.c"])
+    r = _run(target, exe) if target != "host" else subprocess.run(
+        [str(exe)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 failures" in r.stdout
