@@ -410,35 +410,56 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
 #define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 1)
 #define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 0)
 #else
-/* y[0..bw) = acc + W x for one block segment, input-major weights. */
-#define ECOGEAR_ACCUMULATE_SCALAR(acc, wi, x, n, bw)                                          \
+/* w * x + a: fused where the FPU has a fast single-precision FMA (GCC and clang define
+ * __FP_FAST_FMAF: the Cortex-M7's VFMA.F32; under ISO C GCC contracts nothing itself), else
+ * a multiply then an add (x86-64 without -mfma, as the SSE2 path). */
+#if defined(__FP_FAST_FMAF)
+#define ECOGEAR_MADD(w, x, a) __builtin_fmaf((w), (x), (a))
+#else
+#define ECOGEAR_MADD(w, x, a) ((w) * (x) + (a))
+#endif
+/* a0..a7 += the 8 weights at p (stride bw per input) times x[0..n), p advanced: the block's
+ * eight accumulators stay in registers (an array of them is kept in memory by GCC, a load
+ * and a store per multiply-add). Each output still adds its products in input order. */
+#define ECOGEAR_ACCUMULATE8(p, x, n, bw, a0, a1, a2, a3, a4, a5, a6, a7)                      \
     do {                                                                                      \
-        int32_t i_, r_;                                                                       \
-        for (i_ = 0; i_ < (n); ++i_, (wi) += (bw)) {                                          \
+        int32_t i_;                                                                           \
+        for (i_ = 0; i_ < (n); ++i_, (p) += (bw)) {                                           \
             const float x_ = (x)[i_];                                                         \
-            for (r_ = 0; r_ < (bw); ++r_) {                                                   \
-                (acc)[r_] = (wi)[r_] * x_ + (acc)[r_];                                        \
-            }                                                                                 \
+            a0 = ECOGEAR_MADD((p)[0], x_, a0);                                              \
+            a1 = ECOGEAR_MADD((p)[1], x_, a1);                                              \
+            a2 = ECOGEAR_MADD((p)[2], x_, a2);                                              \
+            a3 = ECOGEAR_MADD((p)[3], x_, a3);                                              \
+            a4 = ECOGEAR_MADD((p)[4], x_, a4);                                              \
+            a5 = ECOGEAR_MADD((p)[5], x_, a5);                                              \
+            a6 = ECOGEAR_MADD((p)[6], x_, a6);                                              \
+            a7 = ECOGEAR_MADD((p)[7], x_, a7);                                              \
         }                                                                                     \
     } while (0)
 
-/* y = b + W [xa; xb] for one block of bw outputs; *w is advanced past the block. */
+/* y = b + W [xa; xb] for one block of bw outputs (a multiple of 8), eight at a time; *w is
+ * advanced past the block. */
 ECOGEAR_HOT_INLINE void ecogear_rt_block(const float **w, const float *b, const float *xa,
                                     int32_t na, const float *xb, int32_t nb, float *y,
                                     int32_t bw)
 {
-    const float *wi = *w;
-    float acc[32];
     int32_t r;
-    for (r = 0; r < bw; ++r) {
-        acc[r] = b[r];
+    for (r = 0; r < bw; r += 8) {
+        const float *p = *w + r;
+        float a0 = b[r], a1 = b[r + 1], a2 = b[r + 2], a3 = b[r + 3];
+        float a4 = b[r + 4], a5 = b[r + 5], a6 = b[r + 6], a7 = b[r + 7];
+        ECOGEAR_ACCUMULATE8(p, xa, na, bw, a0, a1, a2, a3, a4, a5, a6, a7);
+        ECOGEAR_ACCUMULATE8(p, xb, nb, bw, a0, a1, a2, a3, a4, a5, a6, a7);
+        y[r] = a0;
+        y[r + 1] = a1;
+        y[r + 2] = a2;
+        y[r + 3] = a3;
+        y[r + 4] = a4;
+        y[r + 5] = a5;
+        y[r + 6] = a6;
+        y[r + 7] = a7;
     }
-    ECOGEAR_ACCUMULATE_SCALAR(acc, wi, xa, na, bw);
-    ECOGEAR_ACCUMULATE_SCALAR(acc, wi, xb, nb, bw);
-    *w = wi;
-    for (r = 0; r < bw; ++r) {
-        y[r] = acc[r];
-    }
+    *w += (na + nb) * bw;
 }
 #define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block(w, b, xa, na, xb, nb, y, 32)
 #define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block(w, b, xa, na, xb, nb, y, 16)

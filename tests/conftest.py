@@ -14,9 +14,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Tests that need one of these train a model or build C: they are the slow lane. Develop with
 # `pytest -m "not slow"`; CI runs everything.
-SLOW_FIXTURES = {"trained_model", "host", "arm", "aarch64", "decay_model", "decay_host",
-                 "decay_arm", "grade_model", "grade_host", "grade_arm", "bench", "dp_builds",
-                 "dwell_dp"}
+SLOW_FIXTURES = {"trained_model", "host", "arm", "aarch64", "cortex_m7", "decay_model",
+                 "decay_host", "decay_arm", "grade_model", "grade_host", "grade_arm", "bench",
+                 "dp_builds", "dwell_dp"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -99,12 +99,27 @@ def host_and_target_lines(host_exe: Path, arm_exe: Path, stdin: Path,
     from ecogear.codegen.targets import TARGETS
 
     out = []
-    for cmd in ([str(host_exe)], [*TARGETS[target].emulator, str(arm_exe)]):
+    for cmd in ([str(host_exe)], TARGETS[target].command(str(arm_exe))):
         with open(stdin) as f:
             r = subprocess.run(cmd, stdin=f, capture_output=True, text=True, check=True,
                                timeout=600)
         out.append(r.stdout.splitlines())
     return out[0], out[1]
+
+
+def target_cc(target: str, gen: Path) -> list[str]:
+    """The command that compiles and links a test program for a cross target as the
+    generated project's toolchain file does: static for qemu-user, or with the board's
+    start-up code, memory map and newlib's semihosting (from the generated folder `gen`) on
+    bare metal."""
+    from ecogear.codegen.targets import TARGETS
+
+    t = TARGETS[target]
+    cmd = [t.cc, "-std=c99", "-O2", "-fno-math-errno", *t.flags.split()]
+    if t.bare_metal:
+        return cmd + ["--specs=rdimon.specs", "-T", str(gen / "cmake" / "mps2-an500.ld"),
+                      str(gen / "cmake" / "mps2-an500-startup.c")]
+    return cmd + ["-static"]
 
 
 def _need_cross_tools() -> None:
@@ -141,6 +156,13 @@ def aarch64(trained_model, tmp_path_factory):
     """The same for the Cortex-A53 (AArch64)."""
     _need_cross_tools()
     return _generate(trained_model, tmp_path_factory, "aarch64")
+
+
+@pytest.fixture(scope="session")
+def cortex_m7(trained_model, tmp_path_factory):
+    """The same for the bare-metal Cortex-M7 (qemu's MPS2-AN500 board)."""
+    _need_cross_tools()
+    return _generate(trained_model, tmp_path_factory, "cortex-m7")
 
 
 def generate_dp(out: Path, target: str, *extra: str) -> Path:

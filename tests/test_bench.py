@@ -10,9 +10,9 @@ import pytest
 
 from .conftest import run_cli
 
-METHODS = ("c_host", "c_arm", "c_aarch64", "dp_arm", "dp_aarch64", "ctypes", "onnxruntime",
-           "pytorch", "dp_c", "dp_python", "bonmin")
-CROSS_METHODS = ("c_arm", "c_aarch64", "dp_arm", "dp_aarch64")
+CROSS_METHODS = ("c_arm", "c_aarch64", "c_cortex_m7", "dp_arm", "dp_aarch64", "dp_cortex_m7")
+METHODS = ("c_host", *CROSS_METHODS, "ctypes", "onnxruntime", "pytorch", "dp_c", "dp_python",
+           "bonmin")
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_bench_json_has_every_method(bench):
     # qemu's differenced count repeats to within 0.5 instruction per call (measured: 0.09;
     # the program's start-up differs by a few instructions from run to run)
     for key in CROSS_METHODS:
-        target = key.split("_", 1)[1]
+        target = key.split("_", 1)[1].replace("_", "-")
         exe = work / key / "build" / "ecogear_bench"  # the build folders are named so
         assert abs(qemu_per_call(exe, target) - res["methods"][key]["instructions_per_call"]) \
             <= 0.5, key
@@ -71,11 +71,12 @@ def test_cross_counts_agree_and_barely_vary_across_windows(bench, key):
         assert a["text_rodata_bytes"] <= 32 * 1024
     else:
         # the DP's branches depend on the window (feasibility, the minima): measured
-        # 6.0 % (arm) and 9.6 % (aarch64) over the benchmark windows
+        # 6.0 % (arm), 9.6 % (aarch64) and 8.9 % (cortex-m7) over the benchmark windows
         assert per_window["max"] <= 1.15 * per_window["min"], per_window
         assert a["text_rodata_bytes"] <= 4 * 1024  # no weights
     assert a["data_bss_bytes"] <= 1024
     assert 0 < a["max_stack_bytes"] <= 1024
+    assert a["ram_bytes"] == a["data_bss_bytes"] + a["max_stack_bytes"] <= 4 * 1024
 
 
 def test_bench_table_puts_the_paper_beside_ours(bench):

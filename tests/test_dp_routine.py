@@ -6,6 +6,7 @@ gears as the Python DP; and the refusals of a routine used with another config o
 
 import json
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,8 @@ from ecogear.solvers.dp import solve_dp
 from ecogear.vehicle import Vehicle
 
 from .conftest import generate_dp, run_cli
+
+C_DIR = Path(__file__).parent / "c"
 
 DWELL_TOML = ("[vehicle]\ngear_ratios = [4.2, 2.5, 1.6]\n"
               "[problem]\nmin_dwell_s = 3.0\nshift_cost_j = 800.0\n")
@@ -36,10 +39,12 @@ def dwell_dp(tmp_path_factory):
 @pytest.mark.parametrize("target", list(TARGETS))
 def test_dp_selftest_on_every_target(target, dp_builds):
     exe = dp_builds[target] / "build" / "ecogear_selftest"
-    cmd = [*TARGETS[target].emulator, str(exe)]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(TARGETS[target].command(str(exe)), capture_output=True, text=True,
+                       timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "96 cases" in r.stdout and "0 failures" in r.stdout
+    # double precision wherever the FPU has it; float on the Cortex-M7's single-precision FPU
+    assert ("(float)" if target == "cortex-m7" else "(double)") in r.stdout
 
 
 def _check_windows(lib: CLib, cfg, every: int, helds: list[int]) -> int:
@@ -134,3 +139,51 @@ def test_dp_regeneration_is_a_noop_and_follows_the_config(tmp_path):
     changed = run_cli(*args)
     assert changed.returncode == 0 and "written" in changed.stdout
     assert "shift cost 950.0 J" in (tmp_path / "g" / "ecogear_controller.c").read_text()
+
+
+def test_float_dp_on_the_cortex_m7_decides_as_python_except_exact_ties(dp_builds, tmp_path):
+    """Every window of the three cycles from both gears through PREFIX_dp_solve on the
+    board, against solvers.dp in double precision. Measured: the objective within 3.3e-5
+    relative, and 7 of 8,698 first gears differ, every one where both first gears cost the
+    same in double precision to within 2.2e-16 relative (float rounding breaks the tie the
+    other way)."""
+    from ecogear.codegen.dp import first_gear_margin
+
+    from .conftest import target_cc
+
+    gen = dp_builds["cortex-m7"]
+    exe = tmp_path / "dp_all"
+    subprocess.run(target_cc("cortex-m7", gen) + [f"-I{gen}", str(C_DIR / "dp_all.c"),
+                                                   str(gen / "build" / "libecogear_controller.a"),
+                                                   "-o", str(exe)], check=True)
+    cfg = load_config()
+    vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    hx = " ".join
+    records, ref = [], []
+    for name in BUNDLED:
+        p = CycleProblem(load_cycle(name), vehicle, cfg.problem.horizon)
+        for t in range(p.num_steps):
+            w = p.window(t)
+            sp, ac = w.speed_mps.astype(np.float32), w.accel_mps2.astype(np.float32)
+            table = vehicle.step_table(sp.astype(float), ac.astype(float))
+            for gear in range(vehicle.num_gears):
+                plan, obj = solve_dp(table.energy_j, table.allowed, gear, costs, 1)
+                ref.append((plan[0], obj, table, gear))
+                records.append(f"{gear} 1 " + hx(f"{u:08x}" for a in (sp, ac, 0 * sp)
+                                                 for u in a.view(np.uint32)) + "\n")
+    src = tmp_path / "windows.txt"
+    src.write_text("".join(records))
+    with open(src) as f:
+        out = subprocess.run(TARGETS["cortex-m7"].command(str(exe)), stdin=f,
+                             capture_output=True, text=True, timeout=600, check=True).stdout
+    rows = [line.split() for line in out.splitlines()]
+    assert len(rows) == len(ref) == 8698
+    differ = 0
+    for row, (first, obj, table, gear) in zip(rows, ref, strict=True):
+        assert row[0] == "0"
+        assert abs(float(row[-1]) - obj) <= 1e-4 * max(1.0, abs(obj))
+        if int(row[1]) != first:
+            differ += 1
+            margin = first_gear_margin(table.energy_j, table.allowed, gear, costs, 1)
+            assert margin <= 1e-15, (margin, row)
+    print(f"float DP on the Cortex-M7: {differ} of {len(ref)} first gears differ, all ties")

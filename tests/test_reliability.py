@@ -22,7 +22,7 @@ from ecogear.harness import CLib
 from ecogear.problem import CycleProblem
 from ecogear.vehicle import Vehicle
 
-from .conftest import cli_argv, host_and_target_lines, run_cli
+from .conftest import cli_argv, host_and_target_lines, run_cli, target_cc
 
 C_DIR = Path(__file__).parent / "c"
 TOP = 230 / 3.6
@@ -214,31 +214,26 @@ def windows_file(tmp_path_factory):
     return path, len(rows)
 
 
-def target_cc(target: str) -> list[str]:
-    """The cross compiler command of a target, as its toolchain file sets it, static."""
-    from ecogear.codegen.targets import TARGETS
-
-    t = TARGETS[target]
-    return [t.cc, "-std=c99", "-O2", "-fno-math-errno", *t.flags.split(), "-static"]
-
-
 def _gears_programs(host: Path, cross: Path, tmp: Path, target: str) -> tuple[Path, Path]:
     h, a = tmp / "gears_host", tmp / f"gears_{target}"
     subprocess.run(["gcc", "-std=c99", "-O2", "-fno-math-errno", f"-I{host}",
                     f"-I{host / 'runtime'}",
                     str(C_DIR / "gears_all.c"), str(host / "ecogear_controller.c"),
                     str(host / "ecogear_weights.c"), "-o", str(h)], check=True)
-    subprocess.run(target_cc(target) + [f"-I{cross}", str(C_DIR / "gears_all.c"),
-                                        str(cross / "build" / "libecogear_controller.a"),
-                                        "-o", str(a)], check=True)
+    subprocess.run(target_cc(target, cross) + [f"-I{cross}", str(C_DIR / "gears_all.c"),
+                                               str(cross / "build" / "libecogear_controller.a"),
+                                               "-o", str(a)], check=True)
     return h, a
 
 
-@pytest.mark.parametrize("target", ["arm", "aarch64"])
+@pytest.mark.parametrize("target", ["arm", "aarch64", "cortex-m7"])
 def test_same_gear_on_host_and_target_for_every_window(host, target, windows_file, tmp_path,
                                                        request):
+    """The Cortex-M7 too, with its float shield and fused scalar kernels: the same status
+    and gear on every window."""
     path, n = windows_file
-    h, a = _gears_programs(host, request.getfixturevalue(target), tmp_path, target)
+    h, a = _gears_programs(host, request.getfixturevalue(target.replace("-", "_")), tmp_path,
+                           target)
     lines_h, lines_a = host_and_target_lines(h, a, path, target)
     assert len(lines_h) == n == len(lines_a)
     differ = [i for i, (x, y) in enumerate(zip(lines_h, lines_a, strict=True)) if x != y]
@@ -246,12 +241,16 @@ def test_same_gear_on_host_and_target_for_every_window(host, target, windows_fil
     assert not differ
 
 
-@pytest.mark.parametrize("target", ["arm", "aarch64"])
+@pytest.mark.parametrize("target", ["arm", "aarch64", "cortex-m7"])
 def test_instruction_count_barely_varies_over_every_window(host, target, windows_file,
                                                            tmp_path, request):
     path, n = windows_file
-    cross = request.getfixturevalue(target)
+    cross = request.getfixturevalue(target.replace("-", "_"))
     _, a = _gears_programs(host, cross, tmp_path, target)
+    if target == "cortex-m7":  # 18,600 instructions a call: every 10th window (870 calls)
+        lines = path.read_text().splitlines(keepends=True)[::10]
+        path, n = tmp_path / "every10.txt", len(lines)
+        path.write_text("".join(lines))
     counts = qemu_per_window(a, cross / "build" / "libecogear_controller.a", "ecogear", n,
                              target, args=[], stdin=path)
     lo, hi = int(counts.min()), int(counts.max())

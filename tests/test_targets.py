@@ -1,8 +1,10 @@
 """The cross targets beyond the Cortex-A15: the AArch64 build (NEON with FMLA) under
-qemu-aarch64, and every target's generated sources (network and DP) built with clang
+qemu-aarch64, the bare-metal Cortex-M7 (single-precision FPU, float shield) on qemu's
+MPS2-AN500 board, and every target's generated sources (network and DP) built with clang
 (`--target=` triples, so the code is not tied to GCC: the inline-asm loads are GCC-only and
 clang takes their intrinsic fallback). Host/target agreement over every window is in
-test_reliability; the tanh sweep per NEON path in test_tanh."""
+test_reliability; the tanh sweep per NEON path in test_tanh; the float DP in
+test_dp_routine."""
 
 import re
 import subprocess
@@ -14,8 +16,8 @@ from ecogear.codegen.targets import CROSS, TARGETS
 
 
 def _run(target: str, exe: Path) -> subprocess.CompletedProcess:
-    t = TARGETS[target]
-    return subprocess.run([*t.emulator, str(exe)], capture_output=True, text=True, timeout=300)
+    return subprocess.run(TARGETS[target].command(str(exe)), capture_output=True, text=True,
+                          timeout=300)
 
 
 def test_aarch64_selftest_and_ecu_task_under_qemu(aarch64):
@@ -41,13 +43,51 @@ def test_aarch64_uses_the_a64_neon_kernels(aarch64):
     assert "fdiv\tv" in dis  # the tanh divides
 
 
+def test_cortex_m7_selftest_ecu_task_and_memory(cortex_m7):
+    """On the board; the float shield (no double arithmetic, no libgcc soft-float calls);
+    fits 64 KiB of flash (.text+.rodata) and 4 KiB of RAM (.data+.bss+stack)."""
+    from ecogear.bench.native import max_stack, sections
+
+    b = cortex_m7 / "build"
+    r = _run("cortex-m7", b / "ecogear_selftest")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 failures" in r.stdout
+    r = _run("cortex-m7", b / "ecogear_ecu_task")
+    assert r.returncode == 0 and "ecu task: 195 ticks" in r.stdout
+    lib = b / "libecogear_controller.a"
+    undefined = subprocess.run(["arm-none-eabi-nm", "-u", str(lib)], capture_output=True,
+                               text=True, check=True).stdout
+    assert "__aeabi_d" not in undefined and "sqrt" not in undefined, undefined
+    sec = sections(lib, "cortex-m7")
+    stack = max_stack(b, "ecogear")["step_path_bytes"]
+    assert sec["text"] + sec["rodata"] <= 64 * 1024, sec
+    assert sec["data"] + sec["bss"] + stack <= 4 * 1024, (sec, stack)
+
+
 def _clang(target: str, src: Path, out: Path, files: list[str]) -> Path:
+    """clang compiles; on bare metal arm-none-eabi-gcc links (newlib and the board)."""
+    from .conftest import target_cc
+
     t = TARGETS[target]
     cmd = ["clang", "-std=c99", "-O2", "-fno-math-errno", "-Wall", "-Wextra", "-Werror",
            f"-I{src}", f"-I{src / 'runtime'}"]
+    exe = out / f"selftest_{target}"
+    if t.bare_metal:
+        newlib = "/usr/lib/arm-none-eabi/include"
+        objs = []
+        for f in files:
+            obj = out / (Path(f).stem + ".o")
+            # -fshort-enums: the AAPCS bare-metal enum size that arm-none-eabi-gcc uses
+            subprocess.run(cmd + [f"--target={t.clang_triple}", *t.flags.split(),
+                                  "-fshort-enums", "-isystem", newlib, "-c", str(src / f),
+                                  "-o", str(obj)],
+                           check=True, capture_output=True, text=True)
+            objs.append(str(obj))
+        subprocess.run(target_cc(target, src) + objs + ["-o", str(exe), "-lm"], check=True,
+                       capture_output=True, text=True)
+        return exe
     if t.cross:
         cmd += [f"--target={t.clang_triple}", *t.flags.split(), "-static"]
-    exe = out / f"selftest_{target}"
     subprocess.run(cmd + [str(src / f) for f in files] + ["-o", str(exe), "-lm"], check=True,
                    capture_output=True, text=True)
     return exe

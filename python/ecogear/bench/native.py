@@ -65,11 +65,12 @@ def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
              else contextlib.nullcontext(subprocess.DEVNULL)) as src:
         fifo = Path(tmp) / "exec.fifo"
         os.mkfifo(fifo)
-        emulator = list(TARGETS[target].emulator)
+        t = TARGETS[target]
+        emulator = t.emulator
         try:
-            proc = subprocess.Popen(emulator + EXEC_LOG + extra + ["-D", str(fifo), str(exe),
-                                                                  *args], stdin=src,
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            proc = subprocess.Popen(t.command(str(exe), args, EXEC_LOG + extra + ["-D", str(fifo)]),
+                                    stdin=src, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.PIPE)
         except FileNotFoundError:
             raise EcogearError(f"{emulator[0]}: not installed (see README set-up)") from None
         with open(fifo, "rb") as f:
@@ -168,10 +169,12 @@ def max_stack(build_dir: Path, prefix: str, step: str | None = None) -> dict:
         raise EcogearError(f"{build_dir}: no {prefix}_controller.c.ci (GCC -fcallgraph-info)")
     text = cis[0].read_text()
     frames: dict[str, int] = {}
+    unknown: set[str] = set()  # functions outside the object: refused if the step reaches one
     for title, label in re.findall(r'node: \{ title: "([^"]+)" label: "([^"]+)"', text):
         m = re.search(r"\\n(\d+) bytes \((\w+)\)", label)
         if m is None:
-            raise EcogearError(f"{cis[0]}: {title} has no stack figure (calls out of the object)")
+            unknown.add(title)
+            continue
         if m.group(2) != "static":
             raise EcogearError(f"{cis[0]}: {title} has a {m.group(2)} frame")
         frames[title] = int(m.group(1))
@@ -182,8 +185,9 @@ def max_stack(build_dir: Path, prefix: str, step: str | None = None) -> dict:
     def depth(fn: str, seen: tuple[str, ...]) -> int:
         if fn in seen:
             raise EcogearError(f"{cis[0]}: recursion through {fn}")
-        if fn not in frames:
-            raise EcogearError(f"{cis[0]}: {seen[-1]} calls {fn}, outside the controller")
+        if fn in unknown or fn not in frames:
+            raise EcogearError(f"{cis[0]}: {seen[-1]} calls {fn}, outside the controller "
+                               "(its stack is unknown)")
         return frames[fn] + max((depth(c, seen + (fn,)) for c in calls.get(fn, [])), default=0)
 
     step = step or f"{prefix}_step"

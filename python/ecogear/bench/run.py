@@ -59,6 +59,7 @@ def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str) 
         "data_bss_bytes": sections["data"] + sections["bss"],
         "max_stack_bytes": stack["step_path_bytes"], "stack_frames": stack["frames"],
         "target": t.description, "emulator": " ".join(t.emulator),
+        "ram_bytes": sections["data"] + sections["bss"] + stack["step_path_bytes"],
         "compiler": f"{t.cc}, -O2 {t.flags}"}
 
 
@@ -88,7 +89,8 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     for controller in ("nn", "dp"):
         for target in ("host", *targets):
             log(f"generate + build {controller} for {target}")
-            out = work / (f"c_{target}" if controller == "nn" else f"dp_{target}")
+            key = TARGETS[target].key
+            out = work / (f"c_{key}" if controller == "nn" else f"dp_{key}")
             generate(model_dir, out, target, None, True, command, windows, controller, cfg)
             builds[controller, target] = out / "build"
     host = builds["nn", "host"]
@@ -118,9 +120,10 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     for target in targets:
         log(f"c_{target}, dp_{target}: instructions per call under "
             f"{' '.join(TARGETS[target].emulator)}, sizes, stack")
-        m[f"c_{target}"] = cross_entry(builds["nn", target], prefix, target, len(speed), step)
-        m[f"dp_{target}"] = cross_entry(builds["dp", target], prefix, target, len(speed),
-                                        f"{prefix}_step")
+        key = TARGETS[target].key
+        m[f"c_{key}"] = cross_entry(builds["nn", target], prefix, target, len(speed), step)
+        m[f"dp_{key}"] = cross_entry(builds["dp", target], prefix, target, len(speed),
+                                     f"{prefix}_step")
 
     net = load_net(model_dir)
     x = window_features(speed, accel, gears, net.spec)

@@ -40,7 +40,7 @@ def format_bench(res: dict, markdown: bool = False) -> str:
     nn = paper["nn_microautobox_ms"]
     for target in res["targets"]:
         for kind, what in (("c", "network"), ("dp", "DP MPC")):
-            a = m[f"{kind}_{target}"]
+            a = m[f"{kind}_{target.replace('-', '_')}"]
             rows.append([f"{kind}_{target}: {what} on {target} (qemu), instructions per call",
                          f"{a['instructions_per_call']:,.0f}", "", "", "",
                          f"{nn['mean']:g} / {nn['max']:g} ms on the target"
@@ -57,10 +57,11 @@ def format_bench(res: dict, markdown: bool = False) -> str:
     lines.append("")
     for target in res["targets"]:
         for kind in ("c", "dp"):
-            a = m[f"{kind}_{target}"]
+            key = f"{kind}_{target.replace('-', '_')}"
+            a = m[key]
             cw = a["controller_instructions_per_call"]
             lines.append(
-                f"{kind}_{target}: {a['instructions_per_call']:,.0f} executed instructions per "
+                f"{key}: {a['instructions_per_call']:,.0f} executed instructions per "
                 f"call of the benchmark program (two call counts differenced); inside the "
                 f"routine {cw['min']:,}-{cw['max']:,} (median {cw['median']:,.0f}) over the "
                 f"{cw['windows']} windows; .text+.rodata {a['text_rodata_bytes']:,} B, "

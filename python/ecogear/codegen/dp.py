@@ -13,7 +13,7 @@ import numpy as np
 from ..config import Config
 from ..cycles import BUNDLED
 from ..preview import preview_from
-from ..problem import costs_from
+from ..problem import Costs, costs_from
 from ..solvers.dp import solve_dp
 from ..vehicle import Vehicle
 from .generate import (
@@ -31,14 +31,37 @@ from .generate import (
     with_prefix,
 )
 
-# The objective must agree with Python's to this relative error (the same double operations
-# in another order; measured: below 1e-15).
+# The objective must agree with Python's to this relative error: in double precision the
+# same operations in another order (measured: 1.5e-16); in float (a single-precision FPU)
+# measured 3.3e-5 over every window of the bundled cycles.
 TOL_OBJECTIVE = 1e-12
+TOL_OBJECTIVE_FLOAT = 1e-4
 
 
 def dp_hash(cfg: Config) -> str:
     """What PREFIX_model_hash returns for a DP routine: "dp:" and the config's digest."""
     return "dp:" + cfg.digest()
+
+
+def first_gear_margin(energy: np.ndarray, allowed: np.ndarray, gear: int, costs: Costs,
+                      held: int) -> float:
+    """How much more the best plan that starts in another gear costs than the optimum,
+    relative to max(1, |optimum|) (inf if no other first gear is permitted): the DP's
+    near-tie measure, as the top-2 logit margin is the network's."""
+    d = max(costs.dwell_steps, 1)
+    s0 = min(max(held, 1), d)
+    may_shift = s0 >= d or not allowed[0, gear]
+    totals = []
+    for first in range(energy.shape[1]):
+        if not allowed[0, first] or (first != gear and not may_shift):
+            continue
+        nxt = min(s0 + 1, d) if first == gear else 1
+        rest = solve_dp(energy[1:], allowed[1:], first, costs, nxt)[1] if len(energy) > 1 else 0.0
+        totals.append(energy[0, first] + rest + (costs.shift_cost_j if first != gear else 0.0))
+    totals.sort()
+    if len(totals) < 2:
+        return float("inf")
+    return (totals[1] - totals[0]) / max(1.0, abs(totals[0]))
 
 
 def _golden(vehicle: Vehicle, cfg: Config, problems: list, n: int, g: int) -> list[dict]:
@@ -55,12 +78,14 @@ def _golden(vehicle: Vehicle, cfg: Config, problems: list, n: int, g: int) -> li
         for gear in range(g):
             for held in sorted({1, d}):
                 plan, obj = solve_dp(t.energy_j, t.allowed, gear, costs, held)
+                margin = first_gear_margin(t.energy_j, t.allowed, gear, costs, held)
                 cases.append({
                     "speed": ", ".join(lit(v) for v in sp[k]),
                     "accel": ", ".join(lit(v) for v in ac[k]),
                     "grade": ", ".join(lit(v) for v in grade[k]), "flat": not grade[k].any(),
                     "now": lit(now[k]), "last": lit(last[k]), "gear": gear, "held": held,
-                    "plan": ", ".join(str(int(x)) for x in plan), "objective": dlit(obj)})
+                    "plan": ", ".join(str(int(x)) for x in plan), "objective": dlit(obj),
+                    "margin": dlit(min(margin, 1e300))})
     return cases
 
 
@@ -76,7 +101,8 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     bench_cycles = list(bench_cycles or BUNDLED)
     problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
     ctx.update(controller="dp", num_inputs=0, cases=_golden(vehicle, cfg, problems, n, g),
-               tol_objective=format(TOL_OBJECTIVE, "g"), **guard_rows(n),
+               tol_objective=format(TOL_OBJECTIVE, "g"),
+               tol_objective_float=format(TOL_OBJECTIVE_FLOAT, "g"), **guard_rows(n),
                **bench_context(bench_problems, problems))
     p = ctx["prefix"]
     inputs = {"controller": "dp", "config": cfg.to_dict()}

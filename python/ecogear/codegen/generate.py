@@ -197,9 +197,9 @@ def physics_context(cfg: Config, vehicle: Vehicle, preview_desc: dict, n: int, g
         "wheel_r": dlit(v.wheel_radius_m), "eta": dlit(v.transmission_efficiency),
         "w_max": dlit(vehicle.motor.max_speed), "t_peak": dlit(mot.peak_torque_nm),
         "p_peak": dlit(mot.peak_power_w),
-        "ratios": ", ".join(dlit(r) for r in vehicle.ratios),
+        "ratios_real": ", ".join(f"ER({dlit(r)})" for r in vehicle.ratios),
         # the exact MPC in C (dp_controller.c.j2): motor polynomial and costs
-        "rho_grid": [[dlit(x) for x in row] for row in vehicle.motor.poly.rho],
+        "rho_grid": [[f"ER({dlit(x)})" for x in row] for row in vehicle.motor.poly.rho],
         "torque_scale": dlit(vehicle.motor.poly.torque_scale),
         "speed_scale": dlit(vehicle.motor.poly.speed_scale),
         "shift_cost": dlit(costs.shift_cost_j), "dwell": costs.dwell_steps,
@@ -287,6 +287,10 @@ FILES = {
     "ecu_task.c.j2": "{p}_ecu_task.c", "CMakeLists.txt.j2": "CMakeLists.txt",
     "count_instructions.cmake.j2": "cmake/count_instructions.cmake",
 }
+# qemu's MPS2-AN500 board (the bare-metal target's test programs)
+BOARD_FILES = {"qemu_board.sh.j2": "cmake/qemu-mps2-an500.sh",
+               "mps2_startup.c.j2": "cmake/mps2-an500-startup.c",
+               "mps2.ld.j2": "cmake/mps2-an500.ld"}
 CONTROLLER_FILES = {
     "nn": {"controller.c.j2": "{p}_controller.c", "weights.h.j2": "{p}_weights.h",
            "weights.c.j2": "{p}_weights.c", "selftest.c.j2": "{p}_selftest.c"},
@@ -305,6 +309,9 @@ def render_files(ctx: dict) -> dict[str, str]:
     for name in CROSS:
         t = TARGETS[name]
         out[f"cmake/{t.toolchain}"] = env.get_template("toolchain.cmake.j2").render(**ctx, t=t)
+        if t.bare_metal:  # the board the test programs run on
+            for src, dst in BOARD_FILES.items():
+                out[dst] = env.get_template(src).render(**ctx, t=t)
     for f in runtime_dir().glob("*.h"):
         out[f"runtime/{f.name}"] = f.read_text(encoding="utf-8")
     return out

@@ -4,6 +4,7 @@ CMake toolchain files), the benchmark and the tests."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..errors import EcogearError
@@ -21,11 +22,29 @@ class Target:
     system: str = "Linux"  # CMAKE_SYSTEM_NAME
     processor: str = ""
     clang_triple: str = ""  # clang --target= for the same code (finds Debian's cross libc)
-    bare_metal: bool = False
+    bare_metal: bool = False  # emulator: a qemu-system board with semihosting, not qemu-user
 
     @property
     def cross(self) -> bool:
         return self.toolchain is not None
+
+    @property
+    def key(self) -> str:
+        """The name as an identifier (benchmark methods c_KEY, dp_KEY; fixtures)."""
+        return self.name.replace("-", "_")
+
+    def command(self, exe: str, args: Sequence[str] = (),
+                qemu_opts: Sequence[str] = ()) -> list[str]:
+        """The command that runs `exe args` for this target. qemu-user takes the program's
+        arguments after it; a bare-metal board gets them by semihosting (argv[0] first) and
+        returns the program's exit status. qemu_opts: e.g. the exec log options."""
+        if not self.emulator:
+            return [exe, *args]
+        if not self.bare_metal:
+            return [*self.emulator, *qemu_opts, exe, *args]
+        argv = ",".join(f"arg={a}" for a in (exe, *args))
+        return [*self.emulator, "-semihosting-config", f"enable=on,target=native,{argv}",
+                *qemu_opts, "-kernel", exe]
 
 
 TARGETS: dict[str, Target] = {t.name: t for t in (
@@ -39,6 +58,14 @@ TARGETS: dict[str, Target] = {t.name: t for t in (
            "aarch64-linux-gnu-gcc", "aarch64-linux-gnu-", "-mcpu=cortex-a53",
            ("qemu-aarch64", "-cpu", "cortex-a53"), "aarch64-cortex-a53.cmake",
            processor="aarch64", clang_triple="aarch64-linux-gnu"),
+    # Bare metal under qemu's MPS2-AN500 board (Cortex-M7; 4 MiB SSRAM at 0 for code, 4 MiB
+    # at 0x20000000 for data), newlib with semihosting (rdimon) for the test programs' I/O.
+    Target("cortex-m7", "ARM Cortex-M7, single-precision FPU, bare metal (NXP S32K3 class)",
+           "arm-none-eabi-gcc", "arm-none-eabi-",
+           "-mcpu=cortex-m7 -mfpu=fpv5-sp-d16 -mfloat-abi=hard -mthumb",
+           ("qemu-system-arm", "-M", "mps2-an500", "-cpu", "cortex-m7", "-nographic",
+            "-monitor", "none"), "cortex-m7.cmake", system="Generic", processor="arm",
+           clang_triple="thumbv7em-none-eabihf", bare_metal=True),
 )}
 
 CROSS = tuple(name for name, t in TARGETS.items() if t.cross)
