@@ -70,12 +70,12 @@ def test_dwell_with_network_controllers_is_refused(trained_model, tmp_path):
     r = run_cli("ecogear-eval", "--config", str(cfg), "--controller", "nn", "--model",
                 str(trained_model), "--no-progress")
     assert _one_line_error(r, "ecogear-eval").endswith(
-        "--controller nn: problem.min_dwell_s = 3: the network and the generated C do not "
-        "honour a minimum dwell (dp, bonmin and the rules do); set it to 0")
+        "--controller nn: problem.min_dwell_s = 3: the network does not honour a minimum "
+        "dwell (dp, bonmin, the rules and the generated DP routine do); set it to 0")
     r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(tmp_path / "m"),
                 "--epochs", "1", "--no-progress")
-    assert "problem.min_dwell_s = 3: the network and the generated C do not honour" in \
-        _one_line_error(r, "ecogear-train")
+    assert "problem.min_dwell_s = 3: the network and the C generated from it do not honour" \
+        in _one_line_error(r, "ecogear-train")
     assert not (tmp_path / "m").exists()
     # dp honours it, and the overrides it caused are reported
     out = tmp_path / "r.json"

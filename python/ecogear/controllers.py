@@ -111,7 +111,7 @@ def build_controller(name: str, ctx: Context):
                                    f"{lib.model_hash[3:15]}) than this run's "
                                    f"({cfg.digest()[:12]})")
             return ctrl
-        no_dwell("the generated network")
+        no_dwell("the C generated from a network")
         if ctx.model_dir is not None:
             from .nn.artifacts import read_manifest
 

@@ -145,8 +145,9 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
     tc = cfg.training
     if cfg.problem.min_dwell_s > 0:
         raise EcogearError(f"problem.min_dwell_s = {cfg.problem.min_dwell_s:g}: the network and "
-                           "the generated C do not honour a minimum dwell; set it to 0 to "
-                           "train (dp, bonmin and the rules honour it in ecogear-eval)")
+                           "the C generated from it do not honour a minimum dwell; set it to 0 "
+                           "to train (dp, bonmin, the rules and ecogear-codegen --controller dp "
+                           "honour it)")
     torch.manual_seed(tc.seed)
     np.random.seed(tc.seed)
     threads = torch.get_num_threads()
