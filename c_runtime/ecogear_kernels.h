@@ -27,7 +27,11 @@
 #ifndef ECOGEAR_KERNELS_H
 #define ECOGEAR_KERNELS_H
 
+#include <stdbool.h>
 #include <stdint.h>
+#if defined(__FP_FAST_FMAF)
+#include <math.h> /* fmaf: one instruction (the portable kernels' multiply-add, below) */
+#endif
 
 /* Three paths: NEON intrinsics (ARM), SSE2 intrinsics (x86-64 host builds: GCC keeps a
  * vectorised accumulator array in memory, about 17,000 instructions per call), and portable
@@ -43,8 +47,10 @@
 /* v + a * b (by lane): FMLA, the only vector multiply-add A64 has */
 #define ECOGEAR_VMLAQ(v, a, b) vfmaq_f32((v), (a), (b))
 #define ECOGEAR_VMLAQ_LANE(v, a, b, l) vfmaq_lane_f32((v), (a), (b), (l))
-#elif ECOGEAR_USE_NEON
+#else
 #define ECOGEAR_A64 0
+#endif
+#if ECOGEAR_USE_NEON && !ECOGEAR_A64
 /* v + a * b (by lane): VMLA, a multiply then an add (ARMv7 has no by-lane VFMA) */
 #define ECOGEAR_VMLAQ(v, a, b) vmlaq_f32((v), (a), (b))
 #define ECOGEAR_VMLAQ_LANE(v, a, b, l) vmlaq_lane_f32((v), (a), (b), (l))
@@ -337,7 +343,7 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, c
 {
     const float *wp = *w;
     float32x4x4_t lo = ecogear_rt_ld4q(&b);
-    float32x4x4_t hi = wide ? ecogear_rt_ld4q(&b) : lo;
+    float32x4x4_t hi = (wide != 0) ? ecogear_rt_ld4q(&b) : lo;
     ECOGEAR_ACCUMULATE(lo, hi, wp, xa, na, wide);
     ECOGEAR_ACCUMULATE(lo, hi, wp, xb, nb, wide);
     *w = wp;
@@ -345,7 +351,7 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, c
     vst1q_f32(y + 4, lo.val[1]);
     vst1q_f32(y + 8, lo.val[2]);
     vst1q_f32(y + 12, lo.val[3]);
-    if (wide) {
+    if (wide != 0) {
         vst1q_f32(y + 16, hi.val[0]);
         vst1q_f32(y + 20, hi.val[1]);
         vst1q_f32(y + 24, hi.val[2]);
@@ -387,7 +393,7 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
     const float *wp = *w;
     __m128 a0 = _mm_loadu_ps(b), a1 = _mm_loadu_ps(b + 4), a2 = _mm_loadu_ps(b + 8);
     __m128 a3 = _mm_loadu_ps(b + 12), a4 = a0, a5 = a0, a6 = a0, a7 = a0;
-    if (wide) {
+    if (wide != 0) {
         a4 = _mm_loadu_ps(b + 16);
         a5 = _mm_loadu_ps(b + 20);
         a6 = _mm_loadu_ps(b + 24);
@@ -400,7 +406,7 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
     _mm_storeu_ps(y + 4, a1);
     _mm_storeu_ps(y + 8, a2);
     _mm_storeu_ps(y + 12, a3);
-    if (wide) {
+    if (wide != 0) {
         _mm_storeu_ps(y + 16, a4);
         _mm_storeu_ps(y + 20, a5);
         _mm_storeu_ps(y + 24, a6);
@@ -411,29 +417,34 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
 #define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 0)
 #else
 /* w * x + a: fused where the FPU has a fast single-precision FMA (GCC and clang define
- * __FP_FAST_FMAF: the Cortex-M7's VFMA.F32; under ISO C GCC contracts nothing itself), else
- * a multiply then an add (x86-64 without -mfma, as the SSE2 path). */
+ * __FP_FAST_FMAF: the Cortex-M7's VFMA.F32, one instruction, no libm call; under ISO C GCC
+ * contracts nothing itself), else a multiply then an add (x86-64 without -mfma, as the SSE2
+ * path). */
+ECOGEAR_HOT_INLINE float ecogear_rt_madd(float w, float x, float a)
+{
 #if defined(__FP_FAST_FMAF)
-#define ECOGEAR_MADD(w, x, a) __builtin_fmaf((w), (x), (a))
+    return fmaf(w, x, a);
 #else
-#define ECOGEAR_MADD(w, x, a) ((w) * (x) + (a))
+    return w * x + a;
 #endif
+}
 /* a0..a7 += the 8 weights at p (stride bw per input) times x[0..n), p advanced: the block's
  * eight accumulators stay in registers (an array of them is kept in memory by GCC, a load
  * and a store per multiply-add). Each output still adds its products in input order. */
 #define ECOGEAR_ACCUMULATE8(p, x, n, bw, a0, a1, a2, a3, a4, a5, a6, a7)                      \
     do {                                                                                      \
         int32_t i_;                                                                           \
-        for (i_ = 0; i_ < (n); ++i_, (p) += (bw)) {                                           \
+        for (i_ = 0; i_ < (n); ++i_) {                                                        \
             const float x_ = (x)[i_];                                                         \
-            a0 = ECOGEAR_MADD((p)[0], x_, a0);                                              \
-            a1 = ECOGEAR_MADD((p)[1], x_, a1);                                              \
-            a2 = ECOGEAR_MADD((p)[2], x_, a2);                                              \
-            a3 = ECOGEAR_MADD((p)[3], x_, a3);                                              \
-            a4 = ECOGEAR_MADD((p)[4], x_, a4);                                              \
-            a5 = ECOGEAR_MADD((p)[5], x_, a5);                                              \
-            a6 = ECOGEAR_MADD((p)[6], x_, a6);                                              \
-            a7 = ECOGEAR_MADD((p)[7], x_, a7);                                              \
+            (a0) = ecogear_rt_madd((p)[0], x_, (a0));                                            \
+            (a1) = ecogear_rt_madd((p)[1], x_, (a1));                                            \
+            (a2) = ecogear_rt_madd((p)[2], x_, (a2));                                            \
+            (a3) = ecogear_rt_madd((p)[3], x_, (a3));                                            \
+            (a4) = ecogear_rt_madd((p)[4], x_, (a4));                                            \
+            (a5) = ecogear_rt_madd((p)[5], x_, (a5));                                            \
+            (a6) = ecogear_rt_madd((p)[6], x_, (a6));                                            \
+            (a7) = ecogear_rt_madd((p)[7], x_, (a7));                                            \
+            (p) = &(p)[(bw)];                                                                 \
         }                                                                                     \
     } while (0)
 
@@ -613,32 +624,25 @@ static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, 
     return s + bias;
 }
 
-/* Input guard: 1 if every speed[k] lies in [0, top] and every accel[k] in [-amax, amax];
+/* Input guard: true if every speed[k] lies in [0, top] and every accel[k] in [-amax, amax];
  * NaN fails. NEON compares the bit patterns as integers: GCC 12 lowers NEON float compares
  * to scalar VFP code unless unsafe float optimisations are on. For non-negative floats the
  * order of the bits is the order of the values and NaNs sort above +Inf; -0.0 (0x80000000)
  * counts as 0. */
-static inline int ecogear_rt_inputs_ok(const float *speed, const float *accel, int32_t n,
-                                       float top, float amax)
+static inline bool ecogear_rt_inputs_ok(const float *speed, const float *accel, int32_t n,
+                                        float top, float amax)
 {
     int32_t k = 0;
-    int ok = 1;
+    bool ok = true;
 #if ECOGEAR_USE_NEON
-    union {
-        float f;
-        uint32_t u;
-    } t, a;
-    uint32x4_t m = vdupq_n_u32(0xffffffffu), vt, va, neg0, abs_mask;
+    const uint32x4_t vt = vreinterpretq_u32_f32(vdupq_n_f32(top));
+    const uint32x4_t va = vreinterpretq_u32_f32(vdupq_n_f32(amax));
+    const uint32x4_t neg0 = vdupq_n_u32(0x80000000u), abs_mask = vdupq_n_u32(0x7fffffffu);
+    uint32x4_t m = vdupq_n_u32(0xffffffffu);
     uint32x2_t r;
-    t.f = top;
-    a.f = amax;
-    vt = vdupq_n_u32(t.u);
-    va = vdupq_n_u32(a.u);
-    neg0 = vdupq_n_u32(0x80000000u);
-    abs_mask = vdupq_n_u32(0x7fffffffu);
-    for (; k + 4 <= n; k += 4) {
-        const uint32x4_t s = vreinterpretq_u32_f32(vld1q_f32(speed + k));
-        const uint32x4_t c = vreinterpretq_u32_f32(vld1q_f32(accel + k));
+    for (; (k + 4) <= n; k += 4) {
+        const uint32x4_t s = vreinterpretq_u32_f32(vld1q_f32(&speed[k]));
+        const uint32x4_t c = vreinterpretq_u32_f32(vld1q_f32(&accel[k]));
         m = vandq_u32(m, vorrq_u32(vcleq_u32(s, vt), vceqq_u32(s, neg0)));
         m = vandq_u32(m, vcleq_u32(vandq_u32(c, abs_mask), va));
     }
@@ -646,7 +650,10 @@ static inline int ecogear_rt_inputs_ok(const float *speed, const float *accel, i
     ok = vget_lane_u32(vpmin_u32(r, r), 0) != 0u;
 #endif
     for (; k < n; ++k) {
-        ok &= (speed[k] >= 0.0f) & (speed[k] <= top) & (accel[k] >= -amax) & (accel[k] <= amax);
+        if (!((speed[k] >= 0.0f) && (speed[k] <= top) && (accel[k] >= -amax) &&
+              (accel[k] <= amax))) {
+            ok = false;
+        }
     }
     return ok;
 }

@@ -1,0 +1,83 @@
+"""MISRA C:2012 with cppcheck's add-on over the generated sources and c_runtime/, the network
+and the DP routine, in the arm, aarch64, portable and bare-metal (Cortex-M7) configurations:
+no finding against a mandatory or required rule, and every advisory finding recorded in
+codegen/MISRA.md (and every record still used)."""
+
+import re
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RECORD = ROOT / "codegen" / "MISRA.md"
+
+# The configurations, as the compilers of those targets predefine them.
+CONFIGS = {
+    "arm": ["-D__GNUC__", "-D__arm__", "-D__ARM_NEON"],
+    "aarch64": ["-D__GNUC__", "-D__aarch64__", "-D__ARM_NEON"],
+    "portable": ["-DECOGEAR_PORTABLE"],
+    "cortex-m7": ["-D__GNUC__", "-D__arm__", "-D__ARM_FP=4", "-D__FP_FAST_FMAF"],
+}
+
+# MISRA C:2012 (with Amendment 1) rules whose category is advisory; every other rule is
+# required or mandatory and may not be deviated from here.
+ADVISORY = {"1.2", "2.3", "2.4", "2.5", "2.6", "2.7", "4.2", "5.9", "8.7", "8.9", "8.11",
+            "8.13", "10.5", "11.4", "11.5", "12.1", "12.3", "12.4", "13.3", "13.4", "15.1",
+            "15.4", "15.5", "17.5", "17.8", "18.4", "18.5", "19.2", "20.1", "20.5", "20.10",
+            "21.12"}
+
+FINDING = re.compile(r"^(?P<file>[^:\n]+):(?P<line>\d+):\d+: .*\[misra-c2012-(?P<rule>[\d.]+)\]",
+                     re.M)
+
+
+def recorded_rules() -> dict[str, str]:
+    """Rule -> where, from the deviation record's table (the rule number alone in the first
+    cell)."""
+    rows = {}
+    for line in RECORD.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("|") and re.fullmatch(r"\d+\.\d+", cells[0]):
+            rows[cells[0]] = cells[1]
+    return rows
+
+
+def findings(src: Path, files: list[str], config: str) -> list[tuple[str, str, str]]:
+    r = subprocess.run(["cppcheck", "--addon=misra", "--std=c99", "--platform=arm32-wchar_t4",
+                        "-q", f"-I{src}", f"-I{src / 'runtime'}", *CONFIGS[config], *files],
+                       cwd=src, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return [(m["rule"], m["file"], m["line"]) for m in FINDING.finditer(r.stderr)]
+
+
+@pytest.fixture(scope="module")
+def all_findings(host, dp_builds):
+    out = {}
+    for kind, src, files in (("network", host, ["ecogear_controller.c", "ecogear_weights.c"]),
+                             ("dp", dp_builds["host"], ["ecogear_controller.c"])):
+        for config in CONFIGS:
+            out[kind, config] = findings(src, files, config)
+    return out
+
+
+def test_the_record_deviates_only_from_advisory_rules():
+    rows = recorded_rules()
+    assert rows, f"{RECORD}: no table rows"
+    assert not set(rows) - ADVISORY, f"not advisory: {sorted(set(rows) - ADVISORY)}"
+
+
+def test_no_finding_outside_the_deviation_record(all_findings):
+    rows = recorded_rules()
+    seen: Counter = Counter()
+    bad = []
+    for (kind, config), found in all_findings.items():
+        for rule, file, line in found:
+            seen[rule] += 1
+            if rule not in rows:
+                bad.append(f"{kind}/{config}: {file}:{line}: rule {rule}")
+    unique = {(r, f, ln) for found in all_findings.values() for r, f, ln in found}
+    print("findings by rule (unique locations over the configurations):",
+          dict(Counter(r for r, _, _ in unique).most_common()))
+    assert not bad, "\n".join(sorted(set(bad)))
+    assert not set(rows) - set(seen), f"recorded but never found: {sorted(set(rows) - set(seen))}"
