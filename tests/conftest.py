@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # `pytest -m "not slow"`; CI runs everything.
 SLOW_FIXTURES = {"trained_model", "host", "arm", "aarch64", "cortex_m7", "decay_model",
                  "decay_host", "decay_arm", "grade_model", "grade_host", "grade_arm", "bench",
-                 "dp_builds", "dwell_dp"}
+                 "dp_builds", "dwell_dp", "fmu_out"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -176,11 +176,11 @@ def generate_dp(out: Path, target: str, *extra: str) -> Path:
 @pytest.fixture(scope="session")
 def dp_builds(tmp_path_factory):
     """The default config's DP routine for the host and every cross target."""
-    from ecogear.codegen.targets import TARGETS
+    from ecogear.codegen.targets import CROSS
 
     _need_cross_tools()
     root = tmp_path_factory.mktemp("dp")
-    return {t: generate_dp(root / t, t) for t in TARGETS}
+    return {t: generate_dp(root / t, t) for t in ("host", *CROSS)}
 
 
 DECAY_MARGIN = 0.5  # fixed, so the margin code path is exercised whatever tuning would pick

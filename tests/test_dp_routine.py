@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecogear.codegen.targets import TARGETS
+from ecogear.codegen.targets import CROSS, TARGETS
 from ecogear.config import load_config
 from ecogear.cycles import BUNDLED, load_cycle
 from ecogear.harness import CLib
@@ -36,7 +36,7 @@ def dwell_dp(tmp_path_factory):
     return cfg, generate_dp(root / "host", "host", "--config", str(cfg))
 
 
-@pytest.mark.parametrize("target", list(TARGETS))
+@pytest.mark.parametrize("target", ["host", *CROSS])
 def test_dp_selftest_on_every_target(target, dp_builds):
     exe = dp_builds[target] / "build" / "ecogear_selftest"
     r = subprocess.run(TARGETS[target].command(str(exe)), capture_output=True, text=True,

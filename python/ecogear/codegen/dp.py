@@ -90,7 +90,8 @@ def _golden(vehicle: Vehicle, cfg: Config, problems: list, n: int, g: int) -> li
 
 
 def render_dp(cfg: Config, prefix: str | None, command: str,
-              bench_cycles: Sequence[str] | None = None) -> tuple[dict[str, str], dict]:
+              bench_cycles: Sequence[str] | None = None,
+              fmu: bool = False) -> tuple[dict[str, str], dict]:
     """The generated files of the DP routine and their reuse stamp."""
     cfg = with_prefix(cfg, prefix)
     vehicle = Vehicle(cfg)
@@ -109,6 +110,6 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     if cfg.motor.map_csv:  # the map's contents, not only its name
         path = Path(cfg.base_dir) / cfg.motor.map_csv
         inputs["map_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return render_files(ctx), {"prefix": p, "controller": "dp",
+    return render_files(ctx, fmu), {"prefix": p, "controller": "dp",
                                "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
                                "weights_sha256": ctx["weights_hash"]}

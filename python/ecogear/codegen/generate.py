@@ -298,13 +298,19 @@ CONTROLLER_FILES = {
 }
 
 
-def render_files(ctx: dict) -> dict[str, str]:
+def render_files(ctx: dict, fmu: bool = False) -> dict[str, str]:
     """Every generated file from one template context: the controller's own, the shared
     ones, one CMake toolchain file per cross target (so one generated folder builds for any
-    of them) and the C runtime."""
+    of them), the C runtime, and with `fmu` the FMU's wrapper and modelDescription.xml."""
     env = _env()
     p = ctx["prefix"]
     files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
+    if fmu:
+        from .fmu import fmu_context
+
+        ctx = {**ctx, **fmu_context(ctx)}
+        files.update({"fmu.c.j2": "fmu/{p}_fmu.c",
+                      "modelDescription.xml.j2": "fmu/modelDescription.xml"})
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in files.items()}
     for name in CROSS:
         t = TARGETS[name]
@@ -342,7 +348,8 @@ def golden_problems(cfg: Config, vehicle: Vehicle,
 
 
 def render(model_dir: Path, prefix: str | None, command: str,
-           bench_cycles: Sequence[str] | None = None) -> tuple[dict[str, str], dict]:
+           bench_cycles: Sequence[str] | None = None,
+           fmu: bool = False) -> tuple[dict[str, str], dict]:
     """The generated files and their reuse stamp. bench_cycles: where the benchmark's
     windows come from (default: the bundled cycles)."""
     model, manifest = load_onnx(model_dir)
@@ -364,7 +371,7 @@ def render(model_dir: Path, prefix: str | None, command: str,
     ctx.update(_golden(model, spec, vehicle, problems, ctx["N"], ctx["G"], ctx["margin"]))
     ctx.update(bench_context(bench_problems, problems))
     p = ctx["prefix"]
-    return render_files(ctx), {"prefix": p, "controller": "nn",
+    return render_files(ctx, fmu), {"prefix": p, "controller": "nn",
                                "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
                                "weights_sha256": ctx["weights_hash"]}
 
@@ -391,9 +398,9 @@ def inputs_digest(manifest: dict, prefix: str, bench_cycles: Sequence[str] = BUN
                         sort_keys=True).encode())
     cycles = Path(str(resources.files("ecogear") / "data" / "cycles"))
     for folder in (templates_dir(), runtime_dir(), cycles):
-        for f in sorted(folder.iterdir()):
+        for f in sorted(folder.rglob("*")):
             if f.is_file() and not f.name.endswith((".py", ".pyc")):
-                h.update(f.name.encode() + b"\0" + f.read_bytes())
+                h.update(f.relative_to(folder).as_posix().encode() + b"\0" + f.read_bytes())
     return h.hexdigest()
 
 
@@ -418,6 +425,13 @@ def build(out: Path, target: str) -> None:
     _run(["cmake", "--build", str(bdir), "-j", "2"])
 
 
+def _package(out: Path, target: str, prefix: str, with_binary: bool) -> None:
+    if target == "fmu":
+        from .fmu import package_fmu
+
+        package_fmu(out, prefix, with_binary)
+
+
 def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None, do_build: bool,
              command: str, bench_cycles: Sequence[str] | None = None, controller: str = "nn",
              cfg: Config | None = None) -> dict:
@@ -429,10 +443,10 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
         from .dp import render_dp
 
         assert cfg is not None
-        files, stamp = render_dp(cfg, prefix, command, bench_cycles)
+        files, stamp = render_dp(cfg, prefix, command, bench_cycles, target == "fmu")
     else:
         assert model_dir is not None
-        files, stamp = render(model_dir, prefix, command, bench_cycles)
+        files, stamp = render(model_dir, prefix, command, bench_cycles, target == "fmu")
     stamp["target"] = target
     stamp_path = out / ".ecogear-codegen.json"
     try:
@@ -443,6 +457,7 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
         # Unchanged inputs: nothing is rewritten; --build is an incremental CMake build.
         if do_build:
             build(out, target)
+            _package(out, target, stamp["prefix"], True)
         return {"unchanged": True, **stamp}
     parent = out.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
@@ -469,6 +484,7 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
         swapped = True
         if do_build:
             build(out, target)
+        _package(out, target, stamp["prefix"], do_build)
     except BaseException:
         if swapped:
             shutil.rmtree(out, ignore_errors=True)

@@ -1,0 +1,89 @@
+"""`ecogear-codegen --target fmu`: the generated routine as an FMI 2.0 co-simulation FMU
+(OUT/PREFIX.fmu) for simulation tools: modelDescription.xml, the C sources (the routine, the
+runtime, the FMI 2.0 headers and the wrapper fmu/PREFIX_fmu.c) and, with --build, the host's
+binary compiled from them. One doStep of one step (1 s) is one decision; gears are 1-based."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import uuid
+import zipfile
+from pathlib import Path
+
+from ..errors import EcogearError
+from ..resources import runtime_dir
+
+PLATFORM = "linux64"  # FMI 2.0's name for the binaries of an x86-64 Linux host
+
+
+def _var(name: str, vr: int, kind: str, causality: str, start: str, description: str) -> dict:
+    macro = name.upper().replace("[", "_").replace("]", "")
+    return {"name": name, "vr": vr, "type": kind, "causality": causality, "start": start,
+            "description": description, "macro": macro}
+
+
+def fmu_context(ctx: dict) -> dict:
+    """The FMU's variables (value references in ModelVariables order, Reals first), GUID
+    and source files, for fmu.c.j2 and modelDescription.xml.j2."""
+    n = ctx["N"]
+    grade = ctx["controller"] == "dp" or ctx["use_grade"]
+    reals = []
+    if ctx["measured"]:
+        reals += [("speed_now_mps", "speed now, m/s"),
+                  ("accel_last_mps2", "acceleration over the last step, m/s2")]
+    else:
+        reals += [(f"speed_mps[{k}]", f"preview: speed at the start of step {k}, m/s")
+                  for k in range(1, n + 1)]
+        reals += [(f"accel_mps2[{k}]", f"preview: acceleration over step {k}, m/s2")
+                  for k in range(1, n + 1)]
+    if grade:
+        reals += [(f"grade[{k}]", f"road grade of step {k}, rise over run")
+                  for k in range(1, n + 1)]
+    variables = [_var(name, i + 1, "Real", "input", "0.0", desc)
+                 for i, (name, desc) in enumerate(reals)]
+    r = len(variables)
+    variables += [
+        _var("current_gear", r + 1, "Integer", "input", "1", "gear engaged now, 1-based"),
+        _var("next_gear", r + 2, "Integer", "output", "1",
+             "gear for the next step, 1-based (kept when status < 0)"),
+        _var("status", r + 3, "Integer", "output", "0",
+             "the C status: 0 OK, 1 HELD (an input out of range: current gear kept), "
+             "2 SHIELDED, -1 ERR_ARG (current_gear out of range)"),
+    ]
+    p = ctx["prefix"]
+    sources = [f"{p}_fmu.c", f"{p}_controller.c"]
+    if ctx["controller"] == "nn":
+        sources.append(f"{p}_weights.c")
+    return {"fmu_vars": variables, "fmu_reals": variables[:r], "fmu_grade": grade,
+            "fmu_guid": "{" + str(uuid.uuid5(uuid.NAMESPACE_OID, ctx["weights_hash"] + p)) + "}",
+            "fmu_sources": sources}
+
+
+def package_fmu(out: Path, prefix: str, with_binary: bool) -> Path:
+    """OUT/PREFIX.fmu from the generated files in OUT; with the host binary if asked."""
+    stage = out / "fmu" / "stage"
+    shutil.rmtree(stage, ignore_errors=True)
+    src = stage / "sources"
+    src.mkdir(parents=True)
+    shutil.copy(out / "fmu" / "modelDescription.xml", stage / "modelDescription.xml")
+    for f in [out / "fmu" / f"{prefix}_fmu.c", *out.glob(f"{prefix}_controller.[ch]"),
+              *out.glob(f"{prefix}_weights.[ch]"), *(out / "runtime").glob("*.h"),
+              *(runtime_dir() / "fmi2").glob("*.h")]:
+        shutil.copy(f, src / f.name)
+    if with_binary:
+        binaries = stage / "binaries" / PLATFORM
+        binaries.mkdir(parents=True)
+        cmd = ["cc", "-std=c99", "-O2", "-fPIC", "-shared", "-fno-math-errno", f"-I{src}",
+               *sorted(str(f) for f in src.glob("*.c")), "-o", str(binaries / f"{prefix}.so"),
+               "-lm"]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise EcogearError(f"FMU binary: {' '.join(cmd)} failed: {r.stderr.strip()[-300:]}")
+    fmu = out / f"{prefix}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        for f in sorted(stage.rglob("*")):
+            if f.is_file():
+                z.write(f, f.relative_to(stage).as_posix())
+    shutil.rmtree(stage)
+    return fmu

@@ -1,0 +1,160 @@
+"""`ecogear-codegen --target fmu`: the FMI 2.0 co-simulation FMU passes `fmpy validate`,
+reproduces the host library's decisions (through ctypes) over every window of the three
+bundled cycles from both gears, rebuilds from its own sources with fmpy's compile to the same
+decisions, and answers bad inputs with the C status, not a crash of the importer."""
+
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.build import build_platform_binary
+from fmpy.validation import validate_fmu
+
+from ecogear.config import load_config
+from ecogear.cycles import BUNDLED, load_cycle
+from ecogear.harness import CLib
+from ecogear.problem import CycleProblem
+from ecogear.vehicle import Vehicle
+
+from .conftest import run_cli
+
+N = 8
+WINDOW = [f"speed_mps[{k}]" for k in range(1, N + 1)] + \
+    [f"accel_mps2[{k}]" for k in range(1, N + 1)]
+
+
+@pytest.fixture(scope="module")
+def fmu_out(trained_model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fmu") / "gen"
+    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "fmu", "--out",
+                str(out), "--build")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _signals(problem: CycleProblem, gears: np.ndarray) -> np.ndarray:
+    """Input signals: the window of step t and the 1-based current gear at time t."""
+    dtype = [("time", np.float64)] + [(n, np.float64) for n in WINDOW] + \
+        [("current_gear", np.int32)]
+    sig = np.zeros(problem.num_steps, dtype=dtype)
+    for t in range(problem.num_steps):
+        w = problem.window(t)
+        sig["time"][t] = t
+        for k in range(N):
+            sig[WINDOW[k]][t] = np.float32(w.speed_mps[k])
+            sig[WINDOW[N + k]][t] = np.float32(w.accel_mps2[k])
+        sig["current_gear"][t] = gears[t]
+    return sig
+
+
+def _simulate(fmu, sig: np.ndarray) -> np.ndarray:
+    return simulate_fmu(str(fmu), start_time=0.0, stop_time=float(len(sig)), step_size=1.0,
+                        output_interval=1.0, input=sig, output=["next_gear", "status"])
+
+
+def _mismatches(fmu, lib: CLib, names=BUNDLED) -> tuple[int, int]:
+    """(differing, compared) decisions: the FMU's output after the doStep from t against
+    PREFIX_step on window t, with the current gear alternating so every window is seen
+    from both gears."""
+    cfg = load_config()
+    vehicle = Vehicle(cfg)
+    bad = total = 0
+    for name in names:
+        p = CycleProblem(load_cycle(name), vehicle, cfg.problem.horizon)
+        for phase in (0, 1):
+            gears = 1 + (np.arange(p.num_steps) + phase) % 2
+            res = _simulate(fmu, _signals(p, gears))
+            assert len(res) == p.num_steps + 1
+            for t in range(p.num_steps):
+                w = p.window(t)
+                st, g = lib.step(w.speed_mps, w.accel_mps2, int(gears[t]) - 1)
+                bad += int(res["next_gear"][t + 1] != g + 1 or res["status"][t + 1] != st)
+                total += 1
+    return bad, total
+
+
+def test_fmu_validates_and_names_its_variables(fmu_out):
+    fmu = fmu_out / "ecogear.fmu"
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    names = [v.name for v in md.modelVariables]
+    assert names == WINDOW + ["current_gear", "next_gear", "status"]
+    kinds = {v.name: (v.type, v.causality) for v in md.modelVariables}
+    assert kinds["current_gear"] == ("Integer", "input")
+    assert kinds["next_gear"] == kinds["status"] == ("Integer", "output")
+    assert md.coSimulation.modelIdentifier == "ecogear"
+    assert md.defaultExperiment.stepSize == "1.0"
+    with zipfile.ZipFile(fmu) as z:
+        assert "binaries/linux64/ecogear.so" in z.namelist()
+        assert "sources/fmi2Functions.h" in z.namelist()
+
+
+def test_fmu_reproduces_the_c_on_every_window_from_both_gears(fmu_out):
+    lib = CLib(fmu_out / "build" / "libecogear_controller.so")
+    bad, total = _mismatches(fmu_out / "ecogear.fmu", lib)
+    assert total == 8698 and bad == 0
+
+
+def test_fmu_sources_recompile_with_fmpy(fmu_out, tmp_path):
+    """The FMU without its binary, rebuilt by fmpy's compile (its CMake, the host compiler),
+    decides the same."""
+    unzipped = tmp_path / "fmu"
+    with zipfile.ZipFile(fmu_out / "ecogear.fmu") as z:
+        z.extractall(unzipped)
+    shutil.rmtree(unzipped / "binaries")
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unzipped, build_dir=tmp_path / "build")
+    assert (unzipped / "binaries" / "linux64" / "ecogear.so").is_file()
+    lib = CLib(fmu_out / "build" / "libecogear_controller.so")
+    bad, total = _mismatches(unzipped, lib, ["nedc"])
+    assert total == 2 * 1180 and bad == 0
+
+
+def test_fmu_bad_inputs_give_the_c_status(fmu_out):
+    """A NaN speed: HELD (1), current gear kept. Gears 0 and 3: ERR_ARG (-1), next_gear as
+    it was; the simulation runs on."""
+    p = CycleProblem(load_cycle("nedc"), Vehicle(load_config()), N)
+    gears = np.full(p.num_steps, 2)
+    gears[100], gears[200] = 0, 3
+    sig = _signals(p, gears)
+    sig["speed_mps[3]"][50] = np.nan
+    res = _simulate(fmu_out / "ecogear.fmu", sig)
+    assert res["status"][51] == 1 and res["next_gear"][51] == 2
+    for t in (100, 200):
+        assert res["status"][t + 1] == -1
+        assert res["next_gear"][t + 1] == res["next_gear"][t]
+    assert len(res) == p.num_steps + 1 and res["status"][-1] >= 0
+
+
+def test_dp_fmu_with_grade_inputs_reproduces_the_c(tmp_path):
+    """The DP routine's FMU reads grade[1..N] too: on NEDC with a grade ramp in every window,
+    from both gears, the same decisions as its library's PREFIX_step_graded."""
+    out = tmp_path / "dp"
+    r = run_cli("ecogear-codegen", "--controller", "dp", "--target", "fmu", "--out", str(out),
+                "--build")
+    assert r.returncode == 0, r.stderr
+    fmu = out / "ecogear.fmu"
+    assert validate_fmu(str(fmu)) == []
+    lib = CLib(out / "build" / "libecogear_controller.so")
+    p = CycleProblem(load_cycle("nedc"), Vehicle(load_config()), N)
+    grade = np.linspace(-0.08, 0.08, N, dtype=np.float32)
+    bad = 0
+    for phase in (0, 1):
+        gears = 1 + (np.arange(p.num_steps) + phase) % 2
+        sig = _signals(p, gears)
+        full = np.zeros(len(sig), dtype=sig.dtype.descr[:-1]
+                        + [(f"grade[{k}]", np.float64) for k in range(1, N + 1)]
+                        + [("current_gear", np.int32)])
+        for name in sig.dtype.names:
+            full[name] = sig[name]
+        for k in range(N):
+            full[f"grade[{k + 1}]"] = grade[(k + np.arange(len(sig))) % N]
+        res = _simulate(fmu, full)
+        for t in range(p.num_steps):
+            w = p.window(t)
+            g_t = np.array([full[f"grade[{k + 1}]"][t] for k in range(N)], np.float32)
+            st, g = lib.step(w.speed_mps, w.accel_mps2, int(gears[t]) - 1, g_t)
+            bad += int(res["next_gear"][t + 1] != g + 1 or res["status"][t + 1] != st)
+    assert bad == 0
