@@ -212,8 +212,9 @@ def test_train_out_is_a_file(tmp_path):
 def test_save_refuses_file_target(tmp_path):
     f = tmp_path / "f"
     f.write_text("x")
-    with pytest.raises(EcogearError):
+    with pytest.raises(EcogearError, match=r"--out: .*/f exists and is not a folder"):
         save_artifacts(f, GearNet(SPEC), load_config(), {})
+    assert f.read_text() == "x"
 
 
 def test_sequence_objective_helper():

@@ -9,16 +9,10 @@ import numpy as np
 
 from .atomic import atomic_path, write_text
 from .errors import EcogearError
+from .paper import table2_line
 from .problem import CycleProblem
 from .sim import SimResult
 from .vehicle import Vehicle
-
-# arXiv 2402.18076, Table 2 (NEDC).
-PAPER_NEDC = {
-    "rule": {"energy_kwh": 1.2470},
-    "bonmin": {"energy_kwh": 1.1651, "solve_ms": {"mean": 229.0, "max": 2315.0}},
-    "nn": {"energy_kwh": 1.1720, "solve_ms": {"mean": 0.045, "max": 0.053}},
-}
 
 
 def cycle_rows(cycle: dict[str, Any]) -> list[list[str]]:
@@ -65,8 +59,7 @@ def format_text(results: dict[str, Any]) -> str:
             out.append("  ".join(c.rjust(w) if i else c.ljust(w)
                                  for i, (c, w) in enumerate(zip(r, widths, strict=True))))
         if name == "nedc":
-            out.append("  paper (NEDC, Table 2): rule 1.2470 kWh; Bonmin 1.1651 kWh, 229 ms mean, "
-                       "2315 ms worst [desktop CPU]; NN 1.1720 kWh, 0.045/0.053 ms [dSPACE]")
+            out.append("  " + table2_line())
         out.append("")
     return "\n".join(out)
 

@@ -13,21 +13,17 @@ from pathlib import Path
 import casadi
 import numpy as np
 
-from ..codegen.generate import bench_windows, generate
+from ..codegen.generate import generate
 from ..codegen.targets import CROSS, TARGETS
 from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, load_cycle
 from ..nn.artifacts import check_matches, load_net, read_manifest
 from ..nn.features import window_features
+from ..paper import bench_figures
 from ..problem import CycleProblem, costs_from
 from ..vehicle import Vehicle
 from . import methods, native
-
-# arXiv 2402.18076, Table 2: NN on the MicroAutoBox III (Cortex-A15); Bonmin on a desktop CPU.
-PAPER = {
-    "nn_microautobox_ms": {"mean": 0.045, "max": 0.053},
-    "bonmin_desktop_ms": {"mean": 229.0, "max": 2315.0},
-}
+from .windows import bench_windows
 
 
 def _cpu() -> str:
@@ -142,5 +138,5 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     base = m["c_host"]["ns_per_call"]["median"]
     res["ratio_to_c_host_median"] = {k: v["ns_per_call"]["median"] / base
                                      for k, v in m.items() if "ns_per_call" in v}
-    res["paper"] = PAPER
+    res["paper"] = bench_figures()
     return res

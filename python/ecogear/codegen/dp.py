@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bench.windows import sample_windows
 from ..config import Config
 from ..cycles import BUNDLED
 from ..preview import preview_from
@@ -27,7 +28,6 @@ from .generate import (
     lit,
     physics_context,
     render_files,
-    sample_windows,
     with_prefix,
 )
 

@@ -28,6 +28,7 @@ import onnx
 
 from .. import __version__
 from ..atomic import umask
+from ..bench.windows import bench_windows, sample_windows
 from ..config import Config, config_from_dict
 from ..cycles import BUNDLED, MAX_GRADE, load_cycle
 from ..errors import EcogearError
@@ -52,7 +53,6 @@ TOL_LOGIT = 1e-5
 TOL_HIDDEN = 2e-6
 TOL_MARGIN = 1e-5
 GOLDEN_WINDOWS = 48
-BENCH_WINDOWS = 256
 
 
 def lit(x: float) -> str:
@@ -80,32 +80,6 @@ def _env() -> jinja2.Environment:
     return jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())),
                               undefined=jinja2.StrictUndefined, trim_blocks=True,
                               lstrip_blocks=True, keep_trailing_newline=True)
-
-
-def sample_windows(problems: list, count: int, seed: int) -> tuple[np.ndarray, ...]:
-    """`count` windows spread evenly over the cycles, as the controller sees them (the
-    problems' preview): float32 (speed, accel), (count, N), and the measured signals
-    (speed now, last acceleration), (count,)."""
-    rng = np.random.default_rng(seed)
-    speeds, accels, now, last = [], [], [], []
-    for p in problems:
-        k = count // len(problems)
-        for t in rng.choice(p.num_steps, k, replace=k > p.num_steps):
-            w = p.window(int(t))
-            speeds.append(w.speed_mps)
-            accels.append(w.accel_mps2)
-            now.append(w.speed_now)
-            last.append(w.accel_last)
-    return (np.array(speeds, np.float32), np.array(accels, np.float32),
-            np.array(now, np.float32), np.array(last, np.float32))
-
-
-def bench_windows(problems: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The benchmark's windows (float32 speed, accel, (BENCH_WINDOWS, N)) and current gears
-    (window w starts in gear w % G, as the C benchmark does); ecogear-bench gives the other
-    methods the same ones."""
-    sp, ac, _, _ = sample_windows(problems, BENCH_WINDOWS, 2)
-    return sp, ac, np.arange(len(sp)) % problems[0].vehicle.num_gears
 
 
 def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_dir: Path,

@@ -135,13 +135,100 @@ def _rollout_epoch(net: GearNet, opt: torch.optim.Optimizer, roll: RolloutData,
     return total / len(starts)
 
 
+@dataclass
+class _Setup:
+    """Everything a run needs before its first epoch (the same for a fresh and a resumed
+    run)."""
+
+    vehicle: Vehicle
+    costs: Any
+    spec: NetSpec
+    preview: Any
+    reps: int
+    problems: list
+    x: torch.Tensor
+    c: torch.Tensor
+    g0: torch.Tensor
+    net: GearNet
+    opt: torch.optim.Optimizer
+    shift: float
+    val: CycleProblem
+    dp_obj: float
+    gen: torch.Generator
+    window_epochs: int
+    all_epochs: int
+    scorer: ClosedLoopScore
+
+
+def _setup(cfg: Config) -> _Setup:
+    """Problems and windows for the training preview, the network with its input
+    normalisation, the optimiser, the validation yardstick and the epoch counts."""
+    from ..controllers import DPController
+
+    tc = cfg.training
+    vehicle = Vehicle(cfg)
+    costs = costs_from(cfg)
+    spec = spec_from(cfg, vehicle.num_gears)
+    preview = preview_from(cfg, vehicle.top_speed_mps, realisation=TRAINING_REALISATION)
+    reps = tc.preview_realisations if preview.model == "planner" else 1
+    cycles = [cfg.cycle_path(c) for c in tc.cycles]
+    problems = [p for r in range(reps) for p in training_problems(
+        vehicle, cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment, tc.use_grade,
+        tc.seed, dataclasses.replace(preview, realisation=preview.realisation + r))]
+    ws = training_windows(problems, vehicle.num_gears)
+    x, c, g0 = _tensors(ws, spec)
+    net = GearNet(spec)
+    net.in_mean.copy_(x.mean(0))
+    net.in_std.copy_(x.std(0).clamp_min(1e-3))
+    val = CycleProblem(load_cycle(cfg.cycle_path(tc.validation_cycle), cfg.problem.dt_s),
+                       vehicle, cfg.problem.horizon, preview_from(cfg, vehicle.top_speed_mps))
+    # The yardstick is the exact MPC with the true future, whatever the preview.
+    val_true = CycleProblem(val.cycle, vehicle, cfg.problem.horizon)
+    # training.epochs counts passes over one realisation's worth of windows, so a planner
+    # model with several realisations trains in the same time.
+    window_epochs = -(-tc.epochs // reps)
+    return _Setup(
+        vehicle=vehicle, costs=costs, spec=spec, preview=preview, reps=reps,
+        problems=problems, x=x, c=c, g0=g0, net=net,
+        opt=torch.optim.Adam(net.parameters(), lr=tc.learning_rate),
+        shift=costs.shift_cost_j / COST_SCALE_J, val=val,
+        dp_obj=simulate(val_true, DPController(costs), costs).objective_j,
+        gen=torch.Generator().manual_seed(tc.seed), window_epochs=window_epochs,
+        all_epochs=window_epochs + tc.rollout_epochs,
+        # the real training cycles (not the augmented copies), fed the training preview
+        scorer=ClosedLoopScore(problems[: len(tc.cycles)], costs))
+
+
+def _metrics(cfg: Config, s: _Setup, history: list[float], best: dict, gap: float,
+             margin: float, by_margin: dict, seconds: float, start: int) -> dict:
+    tc = cfg.training
+    return {
+        "epochs": s.window_epochs,
+        "rollout_epochs": tc.rollout_epochs,
+        "preview_realisations": s.reps,
+        "windows": len(s.x),
+        "final_loss": history[-1],
+        "loss_history": history[:: max(1, len(history) // 50)],
+        "validation_cycle": tc.validation_cycle,
+        "validation_gap_pct": gap,  # of the kept net, with the shift margin
+        # the kept snapshot and its mean closed-loop gap on training.cycles (margin 0)
+        "selected_epoch": best["epoch"] or s.all_epochs,
+        "selected_score_pct": best["score"] if best["net"] is not None else None,
+        "preview": s.preview.describe(),
+        "motor_fit": s.vehicle.motor.poly.fit_report(),
+        "shift_margin": margin,
+        # each margin's mean closed-loop gap on training.cycles, percent
+        "shift_margin_gap_pct": by_margin,
+        "seconds": seconds,
+        "resumed_from_epoch": start,
+    }
+
+
 def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = None,
           resume: bool = False) -> TrainResult:
     """Trains from scratch, or with `resume` from `checkpoint` (written atomically after every
     epoch when given). A resumed run ends with the same weights as an uninterrupted one: the
     shuffling generator and the optimiser state are part of the checkpoint."""
-    from ..controllers import DPController
-
     tc = cfg.training
     if cfg.problem.min_dwell_s > 0:
         raise EcogearError(f"problem.min_dwell_s = {cfg.problem.min_dwell_s:g}: the network and "
@@ -157,39 +244,11 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
     flush = torch.set_flush_denormal(True)
     t0 = time.perf_counter()
     try:
-        vehicle = Vehicle(cfg)
-        costs = costs_from(cfg)
-        spec = spec_from(cfg, vehicle.num_gears)
-        preview = preview_from(cfg, vehicle.top_speed_mps, realisation=TRAINING_REALISATION)
-        reps = tc.preview_realisations if preview.model == "planner" else 1
-        cycles = [cfg.cycle_path(c) for c in tc.cycles]
-        problems = [p for r in range(reps) for p in training_problems(
-            vehicle, cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment, tc.use_grade,
-            tc.seed, dataclasses.replace(preview, realisation=preview.realisation + r))]
-        ws = training_windows(problems, vehicle.num_gears)
-        x, c, g0 = _tensors(ws, spec)
-        net = GearNet(spec)
-        net.in_mean.copy_(x.mean(0))
-        net.in_std.copy_(x.std(0).clamp_min(1e-3))
-        opt = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
-        shift = costs.shift_cost_j / COST_SCALE_J
-        val = CycleProblem(load_cycle(cfg.cycle_path(tc.validation_cycle), cfg.problem.dt_s),
-                           vehicle,
-                           cfg.problem.horizon, preview_from(cfg, vehicle.top_speed_mps))
-        # The yardstick is the exact MPC with the true future, whatever the preview.
-        val_true = CycleProblem(val.cycle, vehicle, cfg.problem.horizon)
-        dp_obj = simulate(val_true, DPController(costs), costs).objective_j
-        gen = torch.Generator().manual_seed(tc.seed)
-        n = len(ws)
+        s = _setup(cfg)
+        net, opt, gen, all_epochs = s.net, s.opt, s.gen, s.all_epochs
         history: list[float] = []
         gap = float("nan")
         start, before = 0, 0.0
-        # training.epochs counts passes over one realisation's worth of windows, so a
-        # planner model with several realisations trains in the same time.
-        window_epochs = -(-tc.epochs // reps)
-        all_epochs = window_epochs + tc.rollout_epochs
-        # The real training cycles (not the augmented copies), fed the training preview.
-        scorer = ClosedLoopScore(problems[: len(tc.cycles)], costs)
         best: dict[str, Any] = {"score": float("inf"), "epoch": 0, "net": None}
         if resume and checkpoint is not None and checkpoint.is_file():
             state = _load_checkpoint(checkpoint, cfg)
@@ -199,7 +258,7 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
             start, history = int(state["epoch"]), list(state["history"])
             gap, before = float(state["gap"]), float(state["seconds"])
             best = state["best"]
-        roll = (rollout_data(problems, tc.use_grade, tc.rollout_steps, COST_SCALE_J, COST_CAP)
+        roll = (rollout_data(s.problems, tc.use_grade, tc.rollout_steps, COST_SCALE_J, COST_CAP)
                 if tc.rollout_epochs else None)
         bar = tqdm(range(start, all_epochs), desc="training",
                    disable=not show_progress or None, dynamic_ncols=True, initial=start,
@@ -207,22 +266,23 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         saved = start
         try:
             for epoch in bar:
-                if epoch < window_epochs:
-                    mean_loss = _window_epoch(net, opt, x, c, g0, gen, tc, shift)
+                if epoch < s.window_epochs:
+                    mean_loss = _window_epoch(net, opt, s.x, s.c, s.g0, gen, tc, s.shift)
                 else:
                     assert roll is not None
                     for group in opt.param_groups:
                         group["lr"] = tc.rollout_learning_rate
-                    mean_loss = _rollout_epoch(net, opt, roll, gen, tc, shift, spec.num_gears)
+                    mean_loss = _rollout_epoch(net, opt, roll, gen, tc, s.shift,
+                                               s.spec.num_gears)
                 if epoch % 25 == 24 or epoch == all_epochs - 1:
-                    gap = closed_loop_gap(net, val, costs, dp_obj)
+                    gap = closed_loop_gap(net, s.val, s.costs, s.dp_obj)
                     if show_progress and not sys.stderr.isatty():
                         # no bar off a terminal: a line a CI log or a file can show
                         print(f"epoch {epoch + 1}/{all_epochs}: loss {mean_loss:.4f}, "
                               f"closed-loop gap on {tc.validation_cycle} {gap:.3f} %",
                               file=sys.stderr, flush=True)
                 if _select_now(epoch, all_epochs, tc.select_every):
-                    score = scorer.score(net)
+                    score = s.scorer.score(net)
                     if score < best["score"]:
                         best = {"score": score, "epoch": epoch + 1,
                                 "net": copy.deepcopy(net.state_dict())}
@@ -241,31 +301,12 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
             net.load_state_dict(best["net"])
         net.eval()
         if tc.tune_shift_margin:
-            margin, by_margin = scorer.tune_margin(net)
+            margin, by_margin = s.scorer.tune_margin(net)
         else:
             margin, by_margin = tc.shift_margin, {}
-        gap = closed_loop_gap(net, val, costs, dp_obj, margin)
-        metrics = {
-            "epochs": window_epochs,
-            "rollout_epochs": tc.rollout_epochs,
-            "preview_realisations": reps,
-            "windows": n,
-            "final_loss": history[-1],
-            "loss_history": history[:: max(1, len(history) // 50)],
-            "validation_cycle": tc.validation_cycle,
-            "validation_gap_pct": gap,  # of the kept net, with the shift margin
-            # the kept snapshot and its mean closed-loop gap on training.cycles (margin 0)
-            "selected_epoch": best["epoch"] or all_epochs,
-            "selected_score_pct": best["score"] if best["net"] is not None else None,
-            "preview": preview.describe(),
-            "motor_fit": vehicle.motor.poly.fit_report(),
-            "shift_margin": margin,
-            # each margin's mean closed-loop gap on training.cycles, percent
-            "shift_margin_gap_pct": by_margin,
-            "seconds": before + time.perf_counter() - t0,
-            "resumed_from_epoch": start,
-        }
-        return TrainResult(net, metrics)
+        gap = closed_loop_gap(net, s.val, s.costs, s.dp_obj, margin)
+        return TrainResult(net, _metrics(cfg, s, history, best, gap, margin, by_margin,
+                                         before + time.perf_counter() - t0, start))
     finally:
         torch.set_num_threads(threads)
         if flush:
