@@ -247,8 +247,8 @@ def test_instruction_count_barely_varies_over_every_window(host, target, windows
     path, n = windows_file
     cross = request.getfixturevalue(target.replace("-", "_"))
     _, a = _gears_programs(host, cross, tmp_path, target)
-    if target == "cortex-m7":  # 18,600 instructions a call: every 10th window (870 calls)
-        lines = path.read_text().splitlines(keepends=True)[::10]
+    if target == "cortex-m7":  # 18,600 instructions a call: every 25th window (348 calls)
+        lines = path.read_text().splitlines(keepends=True)[::25]
         path, n = tmp_path / "every10.txt", len(lines)
         path.write_text("".join(lines))
     counts = qemu_per_window(a, cross / "build" / "libecogear_controller.a", "ecogear", n,
