@@ -39,8 +39,7 @@ def test_bench_json_has_every_method(bench):
     assert callgrind_per_call(work / "dp_host" / "build" / "ecogear_bench") == \
         res["methods"]["dp_c"]["x86_instructions_per_call"]
     # qemu's differenced count repeats to within 0.5 instruction per call (measured: equal
-    # in three runs of each target;
-    # the program's start-up differs by a few instructions from run to run)
+    # in three runs of each target; the start-up may differ by a few instructions)
     for key in CROSS_METHODS:
         target = key.split("_", 1)[1].replace("_", "-")
         exe = work / key / "build" / "ecogear_bench"  # the build folders are named so

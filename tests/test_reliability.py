@@ -256,7 +256,8 @@ def test_instruction_count_barely_varies_over_every_window(host, target, windows
     lo, hi = int(counts.min()), int(counts.max())
     print(f"instructions per ecogear_step on {target} over {n} calls: min {lo}, median "
           f"{np.median(counts):.0f}, max {hi} ({100 * (hi - lo) / lo:.2f} % spread)")
-    assert hi <= 1.015 * lo  # measured 0.64 % (arm): room for another shield branch
+    # measured 0.71 % (arm) and 1.05 % (aarch64) over every window: room for a shield branch
+    assert hi <= 1.015 * lo
 
 
 def test_model_with_a_user_motor_map_carries_it(tmp_path):

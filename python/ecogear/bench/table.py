@@ -40,8 +40,9 @@ def format_bench(res: dict, markdown: bool = False) -> str:
     nn = paper["nn_microautobox_ms"]
     for target in res["targets"]:
         for kind, what in (("c", "network"), ("dp", "DP MPC")):
-            a = m[f"{kind}_{target.replace('-', '_')}"]
-            rows.append([f"{kind}_{target}: {what} on {target} (qemu), instructions per call",
+            key = f"{kind}_{target.replace('-', '_')}"
+            a = m[key]
+            rows.append([f"{key}: {what} on {target} (qemu), instructions per call",
                          f"{a['instructions_per_call']:,.0f}", "", "", "",
                          f"{nn['mean']:g} / {nn['max']:g} ms on the target"
                          if (kind, target) == ("c", "arm") else ""])
