@@ -43,8 +43,9 @@ def test_bench_json_has_every_method(bench):
     for key in CROSS_METHODS:
         target = key.split("_", 1)[1].replace("_", "-")
         exe = work / key / "build" / "ecogear_bench"  # the build folders are named so
-        assert abs(qemu_per_call(exe, target) - res["methods"][key]["instructions_per_call"]) \
-            <= 0.5, key
+        calls = (16, 16 + res["windows"])
+        assert abs(qemu_per_call(exe, target, calls)
+                   - res["methods"][key]["instructions_per_call"]) <= 0.5, key
     med = {k: v["ns_per_call"]["median"] for k, v in res["methods"].items()
            if "ns_per_call" in v}
     ratios = res["ratio_to_c_host_median"]
@@ -62,8 +63,9 @@ def test_cross_counts_agree_and_barely_vary_across_windows(bench, key):
     a = res["methods"][key]
     per_window = a["controller_instructions_per_call"]
     assert per_window["windows"] == 255
-    # the differenced whole-program count adds only the benchmark loop's instructions
-    assert 0 <= a["instructions_per_call"] - per_window["median"] < 60, a
+    # the differenced whole-program count (a mean over calls) adds only the benchmark loop's
+    # instructions to the routine's mean (the DP's median can lie above its mean)
+    assert 0 <= a["instructions_per_call"] - per_window["mean"] < 60, a
     if key.startswith("c_"):
         # no data-dependent loops: the spread comes from the shield's branches only
         # measured 0.64 % over every window of the 3 cycles: 1.5 % leaves room for a branch

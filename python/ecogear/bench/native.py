@@ -84,7 +84,8 @@ def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
 def qemu_per_call(bench_exe: Path, target: str = "arm",
                   calls: tuple[int, int] = (16, 80)) -> float:
     """Executed guest instructions per call of the whole benchmark program (the routine plus
-    the benchmark loop's few instructions), by differencing two call counts."""
+    the benchmark loop's few instructions), by differencing two call counts (calls k..n-1
+    of the loop: window i % W for call i)."""
     counts = [sum(1 for _ in _trace(bench_exe, [str(n), "--count-only"], target))
               for n in calls]
     return (counts[1] - counts[0]) / (calls[1] - calls[0])

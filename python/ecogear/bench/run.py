@@ -46,10 +46,13 @@ def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str) 
     sections = native.sections(lib, target)
     stack = native.max_stack(build, prefix, step)
     return {
-        "instructions_per_call": native.qemu_per_call(build / f"{prefix}_bench", target),
+        # differenced over exactly one pass of the windows: the mean over all of them
+        "instructions_per_call": native.qemu_per_call(build / f"{prefix}_bench", target,
+                                                      (16, 16 + windows)),
         "controller_instructions_per_call": {
             "min": int(per_window.min()), "median": float(np.median(per_window)),
-            "max": int(per_window.max()), "windows": int(len(per_window))},
+            "mean": float(per_window.mean()), "max": int(per_window.max()),
+            "windows": int(len(per_window))},
         "sections_bytes": sections,
         "text_rodata_bytes": sections["text"] + sections["rodata"],
         "data_bss_bytes": sections["data"] + sections["bss"],
