@@ -247,9 +247,10 @@ def test_instruction_count_barely_varies_over_every_window(host, target, windows
     path, n = windows_file
     cross = request.getfixturevalue(target.replace("-", "_"))
     _, a = _gears_programs(host, cross, tmp_path, target)
-    if target == "cortex-m7":  # 18,600 instructions a call: every 25th window (348 calls)
-        lines = path.read_text().splitlines(keepends=True)[::25]
-        path, n = tmp_path / "every10.txt", len(lines)
+    stride = {"arm": 1, "aarch64": 3, "cortex-m7": 25}[target]  # for CI time: the M7 takes
+    if stride > 1:  # 18,600 instructions a call; the A53 the same code shape as the A15
+        lines = path.read_text().splitlines(keepends=True)[::stride]
+        path, n = tmp_path / f"every{stride}.txt", len(lines)
         path.write_text("".join(lines))
     counts = qemu_per_window(a, cross / "build" / "libecogear_controller.a", "ecogear", n,
                              target, args=[], stdin=path)

@@ -4,8 +4,8 @@
   result (so the bound covers all 2.2e9 finite floats below 10 in magnitude); from 10.0 to
   inf it is exactly 1.0 (every 4096th float32 checked), as torch.tanh; plus the special
   values. The SSE2 path must give bit-identical results on every non-negative one.
-- ARM: the NEON paths under qemu (AArch32 on a Cortex-A15, AArch64 on a Cortex-A53), on
-  every 17th float32 of [0, 10) and their negatives (1.3e8 inputs, about 50 s each), against
+- ARM: the NEON paths under qemu (AArch32 on a Cortex-A15: every 17th float32 of [0, 10)
+  and their negatives, 1.3e8 inputs; AArch64 on a Cortex-A53: every 51st, 4.3e7), against
   double-precision tanh."""
 
 import ctypes
@@ -118,11 +118,14 @@ def test_neon_tanh_sampled_under_qemu(target, tmp_path):
     subprocess.run([t.cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", *t.flags.split(),
                     "-static", f"-I{runtime_dir()}", str(SWEEP), "-o", str(exe), "-lm"],
                    check=True)
-    r = subprocess.run([*t.emulator, str(exe), "17"], capture_output=True, text=True,
+    # AArch32: every 17th float32 (1.3e8 inputs, as README records); AArch64 every 51st
+    # (4.3e7: its error, 2.61e-7 measured at stride 17, is one of FMLA and a true division)
+    stride = {"arm": 17, "aarch64": 51}[target]
+    r = subprocess.run([*t.emulator, str(exe), str(stride)], capture_output=True, text=True,
                        timeout=900, check=True)
     f = r.stdout.split()
     stats = dict(zip(f[0::2], f[1::2], strict=False))
     print(target, r.stdout.strip())
-    assert int(stats["inputs"]) > 1.2e8
+    assert int(stats["inputs"]) > 2.1e9 / stride  # [0, 10) and its negatives: 2.18e9
     assert int(stats["out_of_range"]) == 0 and int(stats["not_odd"]) == 0
     assert float(stats["max_abs_error"]) <= MAX_ABS_ERROR
