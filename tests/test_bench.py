@@ -138,10 +138,12 @@ def test_bench_on_a_users_cycle_and_config(trained_model, tmp_path):
     assert "vehicle.mass_kg (model 1533.0, config 2600.0)" in r.stderr.strip()
     out = tmp_path / "b.json"
     r = run_cli("ecogear-bench", "--model", str(trained_model), "--preset", "default",
-                "--windows", str(trip), "--work", str(tmp_path / "w"), "--json", str(out))
+                "--windows", str(trip), "--target", "arm", "--work", str(tmp_path / "w"),
+                "--json", str(out))
     assert r.returncode == 0, r.stderr
     res = json.loads(out.read_text())
     assert res["window_cycles"] == [str(trip)] and res["windows"] == 256
+    assert res["targets"] == ["arm"] and "c_aarch64" not in res["methods"]
     assert "256 windows from trip" in r.stdout
     # the C benchmark's windows are the trip's: every speed lies on its 15-65 km/h band
     bench_c = (tmp_path / "w" / "c_host" / "ecogear_bench.c").read_text()
