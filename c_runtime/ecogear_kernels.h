@@ -69,14 +69,9 @@
 #define ECOGEAR_HOT_INLINE static inline __attribute__((always_inline))
 #define ECOGEAR_NOINLINE static __attribute__((noinline))
 /* A scheduling barrier (an empty asm with a memory clobber), tuned for GCC 12's register
- * allocation of the NEON tanh: it changes no result, only the order of the code. Other
- * compilers get nothing. */
-#if defined(__aarch64__)
-#define ECOGEAR_SCHED_BARRIER() ((void)0) /* 32 registers: no spills to avoid; a barrier only
-                                           * makes GCC reload the constants */
-#else
+ * allocation of the AArch32 NEON tanh: it changes no result, only the order of the code.
+ * Other compilers get nothing; the AArch64 tanh (32 registers) needs none. */
 #define ECOGEAR_SCHED_BARRIER() __asm__ volatile("" ::: "memory")
-#endif
 #else
 #define ECOGEAR_HOT_INLINE static inline
 #define ECOGEAR_NOINLINE static

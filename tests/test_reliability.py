@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ecogear.bench.native import qemu_per_window
+from ecogear.codegen.targets import TARGETS
 from ecogear.config import load_config
 from ecogear.cycles import BUNDLED, load_cycle
 from ecogear.harness import CLib
@@ -232,7 +233,7 @@ def test_same_gear_on_host_and_target_for_every_window(host, target, windows_fil
     """The Cortex-M7 too, with its float shield and fused scalar kernels: the same status
     and gear on every window."""
     path, n = windows_file
-    h, a = _gears_programs(host, request.getfixturevalue(target.replace("-", "_")), tmp_path,
+    h, a = _gears_programs(host, request.getfixturevalue(TARGETS[target].key), tmp_path,
                            target)
     lines_h, lines_a = host_and_target_lines(h, a, path, target)
     assert len(lines_h) == n == len(lines_a)
@@ -245,7 +246,7 @@ def test_same_gear_on_host_and_target_for_every_window(host, target, windows_fil
 def test_instruction_count_barely_varies_over_every_window(host, target, windows_file,
                                                            tmp_path, request):
     path, n = windows_file
-    cross = request.getfixturevalue(target.replace("-", "_"))
+    cross = request.getfixturevalue(TARGETS[target].key)
     _, a = _gears_programs(host, cross, tmp_path, target)
     stride = {"arm": 1, "aarch64": 3, "cortex-m7": 25}[target]  # for CI time: the M7 takes
     if stride > 1:  # 18,600 instructions a call; the A53 the same code shape as the A15

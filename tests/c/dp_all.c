@@ -7,23 +7,9 @@
 #include <string.h>
 
 #include "ecogear_controller.h"
+#include "read_floats.h"
 
 #define N ECOGEAR_HORIZON
-
-static int read_floats(float *out, int n)
-{
-    int k;
-    for (k = 0; k < n; ++k) {
-        unsigned int u;
-        uint32_t b;
-        if (scanf("%x", &u) != 1) {
-            return 0;
-        }
-        b = (uint32_t)u;
-        memcpy(&out[k], &b, sizeof b);
-    }
-    return 1;
-}
 
 int main(void)
 {

@@ -7,22 +7,9 @@
 #include <string.h>
 
 #include "ecogear_controller.h"
+#include "read_floats.h"
 
 #define N ECOGEAR_HORIZON
-
-static float read_float(int *ok)
-{
-    unsigned int u;
-    uint32_t b;
-    float f = 0.0f;
-    if (scanf("%x", &u) != 1) {
-        *ok = 0;
-        return f;
-    }
-    b = (uint32_t)u;
-    memcpy(&f, &b, sizeof b);
-    return f;
-}
 
 static unsigned int bits(float f)
 {
@@ -35,12 +22,13 @@ int main(void)
 {
     float speed[N], accel[N];
     const float flat[N] = { 0 };
-    int gear, k, ok = 1;
+    int gear, k;
     while (scanf("%d", &gear) == 1) {
-        const float now = read_float(&ok), last = read_float(&ok);
+        float signals[2]; /* speed now, last acceleration */
         int32_t next = -1;
         ecogear_status st;
-        if (!ok || ecogear_predict(now, last, speed, accel) != ECOGEAR_OK) {
+        if (!read_floats(signals, 2) ||
+            ecogear_predict(signals[0], signals[1], speed, accel) != ECOGEAR_OK) {
             return 2;
         }
         for (k = 0; k < N; ++k) {
@@ -49,7 +37,7 @@ int main(void)
         for (k = 0; k < N; ++k) {
             printf("%08x ", bits(accel[k]));
         }
-        st = ecogear_step_measured(now, last, flat, (int32_t)gear, &next);
+        st = ecogear_step_measured(signals[0], signals[1], flat, (int32_t)gear, &next);
         printf("%d %d\n", (int)st, (int)next);
     }
     return 0;

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..codegen.targets import TARGETS
+
 ROWS = [
     ("c_host", "generated C, host benchmark (warm)", None),
     ("ctypes", "generated C through ctypes", None),
@@ -40,7 +42,7 @@ def format_bench(res: dict, markdown: bool = False) -> str:
     nn = paper["nn_microautobox_ms"]
     for target in res["targets"]:
         for kind, what in (("c", "network"), ("dp", "DP MPC")):
-            key = f"{kind}_{target.replace('-', '_')}"
+            key = f"{kind}_{TARGETS[target].key}"
             a = m[key]
             rows.append([f"{key}: {what} on {target} (qemu), instructions per call",
                          f"{a['instructions_per_call']:,.0f}", "", "", "",
@@ -58,7 +60,7 @@ def format_bench(res: dict, markdown: bool = False) -> str:
     lines.append("")
     for target in res["targets"]:
         for kind in ("c", "dp"):
-            key = f"{kind}_{target.replace('-', '_')}"
+            key = f"{kind}_{TARGETS[target].key}"
             a = m[key]
             cw = a["controller_instructions_per_call"]
             lines.append(

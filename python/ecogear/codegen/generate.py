@@ -233,7 +233,7 @@ def golden_grades(count: int, n: int) -> np.ndarray:
     grade = np.zeros((count, n), np.float32)
     ramp = rng.uniform(-0.25, 0.25, (count, 2)).astype(np.float32)
     grade[1::2] = np.linspace(ramp[1::2, 0], ramp[1::2, 1], n, axis=1)
-    return grade.astype(np.float32)
+    return grade
 
 
 def guard_rows(n: int) -> dict:
