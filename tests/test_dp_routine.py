@@ -13,7 +13,7 @@ import pytest
 
 from ecogear.codegen.targets import CROSS, TARGETS
 from ecogear.config import load_config
-from ecogear.cycles import BUNDLED, load_cycle
+from ecogear.cycles import CAR_CYCLES, load_cycle
 from ecogear.harness import CLib
 from ecogear.problem import CycleProblem, costs_from
 from ecogear.solvers.dp import solve_dp
@@ -53,7 +53,7 @@ def _check_windows(lib: CLib, cfg, every: int, helds: list[int]) -> int:
     vehicle, costs = Vehicle(cfg), costs_from(cfg)
     rng = np.random.default_rng(0)
     n = 0
-    for name in BUNDLED:
+    for name in CAR_CYCLES:
         p = CycleProblem(load_cycle(name), vehicle, cfg.problem.horizon)
         for t in range(0, p.num_steps, every):
             w = p.window(t)
@@ -77,7 +77,7 @@ def test_dp_routine_is_the_python_dp_on_every_window(dp_builds):
     lib = CLib(dp_builds["host"] / "build" / "libecogear_controller.so")
     assert lib.is_dp and lib.num_inputs == 0
     n = _check_windows(lib, load_config(), 1, [1])
-    assert n == 2 * sum(len(load_cycle(c).speed_mps) - 1 for c in BUNDLED)
+    assert n == 2 * sum(len(load_cycle(c).speed_mps) - 1 for c in CAR_CYCLES)
 
 
 def test_dp_routine_with_dwell_and_three_gears(dwell_dp):
@@ -160,7 +160,7 @@ def test_float_dp_on_the_cortex_m7_decides_as_python_except_exact_ties(dp_builds
     vehicle, costs = Vehicle(cfg), costs_from(cfg)
     hx = " ".join
     records, ref = [], []
-    for name in BUNDLED:
+    for name in CAR_CYCLES:
         p = CycleProblem(load_cycle(name), vehicle, cfg.problem.horizon)
         for t in range(p.num_steps):
             w = p.window(t)

@@ -13,7 +13,7 @@ from fmpy.build import build_platform_binary
 from fmpy.validation import validate_fmu
 
 from ecogear.config import load_config
-from ecogear.cycles import BUNDLED, load_cycle
+from ecogear.cycles import CAR_CYCLES, load_cycle
 from ecogear.harness import CLib
 from ecogear.problem import CycleProblem
 from ecogear.vehicle import Vehicle
@@ -54,7 +54,7 @@ def _simulate(fmu, sig: np.ndarray) -> np.ndarray:
                         output_interval=1.0, input=sig, output=["next_gear", "status"])
 
 
-def _mismatches(fmu, lib: CLib, names=BUNDLED) -> tuple[int, int]:
+def _mismatches(fmu, lib: CLib, names=CAR_CYCLES) -> tuple[int, int]:
     """(differing, compared) decisions: the FMU's output after the doStep from t against
     PREFIX_step on window t, with the current gear alternating so every window is seen
     from both gears."""

@@ -227,7 +227,6 @@ def test_rollout_loss_is_the_closed_loop_cost_of_the_decisions(nedc_problem):
     first-step costs of the decisions, one shift from gear 0, and the relaxed plan of the
     window after the last decision, averaged over the decisions."""
     from ecogear.nn.rollout import rollout_data, rollout_loss
-    from ecogear.nn.train import COST_CAP, COST_SCALE_J
 
     spec = NetSpec(8, 2, (4,), 10.0, False)
     net = GearNet(spec)
@@ -237,7 +236,7 @@ def test_rollout_loss_is_the_closed_loop_cost_of_the_decisions(nedc_problem):
             lin.bias.zero_()
         net.linear_layers()[-1].bias.copy_(torch.tensor([0.0, 20.0] * 8))
     steps, shift = 5, 1.5
-    data = rollout_data([nedc_problem], False, steps, COST_SCALE_J, COST_CAP)
+    data = rollout_data([nedc_problem], False, steps, 1000.0, 5.0)  # the car's scales
     starts = torch.tensor([100, 700])
     gear0 = torch.tensor([[1.0, 0.0], [1.0, 0.0]])
     with torch.no_grad():

@@ -12,7 +12,7 @@ import pytest
 
 from ecogear.config import load_config
 from ecogear.controllers import DPController
-from ecogear.cycles import BUNDLED, Cycle, load_cycle
+from ecogear.cycles import CAR_CYCLES, Cycle, load_cycle
 from ecogear.errors import EcogearError
 from ecogear.harness import CLib
 from ecogear.nn.artifacts import load_model
@@ -275,7 +275,7 @@ def test_tuned_margin_is_the_best_of_the_grid(trained_model):
 
 # ------------------------------------------------------------- the C predictor and margin
 
-def _measured_rows(cycles=BUNDLED):
+def _measured_rows(cycles=CAR_CYCLES):
     rows = []
     for name in cycles:
         v, a = measured_signals(load_cycle(name))
@@ -299,7 +299,7 @@ def test_c_predictor_matches_python_on_every_window(decay_host):
     vehicle = Vehicle(cfg)
     pv = _preview("decay")
     worst = 0.0
-    for name in BUNDLED:
+    for name in CAR_CYCLES:
         p = CycleProblem(load_cycle(name), vehicle, 8, pv)
         sp, ac, _ = p.windows_arrays()
         for t in range(p.num_steps):
@@ -354,7 +354,7 @@ def test_every_gear_from_measured_signals_matches_python_on_host_and_arm(
     cfg = load_config()
     vehicle = Vehicle(cfg)
     pv = _preview("decay")
-    tables = {n: (CycleProblem(load_cycle(n), vehicle, 8, pv)) for n in BUNDLED}
+    tables = {n: (CycleProblem(load_cycle(n), vehicle, 8, pv)) for n in CAR_CYCLES}
     logits = {n: first_logits_table(net, p) for n, p in tables.items()}
     mismatches = []
     for line, (g, _, _, name, t) in zip(lines_h, rows, strict=True):

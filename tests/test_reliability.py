@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from ecogear.bench.native import qemu_per_window
 from ecogear.codegen.targets import TARGETS
 from ecogear.config import load_config
-from ecogear.cycles import BUNDLED, load_cycle
+from ecogear.cycles import CAR_CYCLES, load_cycle
 from ecogear.harness import CLib
 from ecogear.problem import CycleProblem
 from ecogear.vehicle import Vehicle
@@ -191,7 +191,7 @@ def _all_windows() -> list[tuple[int, np.ndarray, np.ndarray]]:
     cfg = load_config()
     vehicle = Vehicle(cfg)
     rows = []
-    for name in BUNDLED:
+    for name in CAR_CYCLES:
         p = CycleProblem(load_cycle(name), vehicle, cfg.problem.horizon)
         for t in range(p.num_steps):
             w = p.window(t)

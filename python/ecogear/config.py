@@ -1,7 +1,8 @@
 """Typed configuration: one TOML file with sections vehicle, motor, problem, preview, rules,
-training, codegen. Every field has a default (the `default` preset); the `paper` preset switches off
-what goes beyond arXiv 2402.18076. Loading validates names, types and ranges and raises
-EcogearError with one line naming the file and field."""
+driver, training, codegen. Every field has a default (the `default` preset, the paper's
+compact car); the `paper` preset switches off what goes beyond arXiv 2402.18076, and `truck4`
+and `truck12` are heavy electric trucks with 4 and 12 gears. Loading validates names, types
+and ranges and raises EcogearError with one line naming the file and field."""
 
 from __future__ import annotations
 
@@ -90,6 +91,16 @@ class ProblemConfig:
     min_dwell_s: float = _nonneg(default=0.0)
 
 
+@dataclass(frozen=True)
+class DriverConfig:
+    """The driver model that turns a route (along distance) into the time trace every
+    controller sees (ecogear.route); time-based cycles do not use it."""
+
+    accel_mps2: float = _pos(default=1.0)  # comfort acceleration towards a higher target
+    decel_mps2: float = _pos(default=1.0)  # comfort braking for lower targets and stops
+    speed_limit_kmh: float = _nonneg(default=0.0)  # a speed limiter; 0: the top speed
+
+
 PREVIEW_MODELS = ("perfect", "hold", "const-accel", "decay", "planner", "recorded")
 
 
@@ -152,12 +163,31 @@ class TrainingConfig:
     rollout_batch: int = _pos(default=256)
     rollout_learning_rate: float = _pos(default=1e-4)
     shift_margin: float = _nonneg(default=0.0)
+    # The loss's per-step cost scale and cap (J): 0 derives them from the vehicle and the
+    # problem (nn/train.py: cost_scales), and the manifest records what was used.
+    cost_scale_j: float = _nonneg(default=0.0)
+    cost_cap_j: float = _nonneg(default=0.0)
+    # Continuation: the loss's shift cost grows linearly from 0 to its value over this
+    # fraction of the window epochs (0: the full cost from the start).
+    shift_ramp: float = _nonneg(default=0.0)
+    # Continuation in the soft-argmax: K grows linearly from K/10 to softargmax_k over this
+    # fraction of the window epochs (0: K from the start), so the softmax does not saturate
+    # on a wrong gear before the costs have been learned.
+    k_ramp: float = _nonneg(default=0.0)
+    # Annealing against early saturation: the binary penalty's weight starts at
+    # -binary_start (rewarding spread-out B, which keeps the softmax's gradient alive) and
+    # grows linearly to w_binary over binary_ramp of the window epochs (0: w_binary at once).
+    binary_ramp: float = _nonneg(default=0.0)
+    binary_start: float = _nonneg(default=0.0)
 
 
 @dataclass(frozen=True)
 class CodegenConfig:
     prefix: str = "ecogear"
     max_accel_mps2: float = _pos(default=10.0)
+    # The cycles and routes the self-test's golden windows and the benchmark's windows come
+    # from (ecogear-bench --windows overrides the benchmark's).
+    windows: tuple[str, ...] = ("nedc", "wltc3b", "udds")
 
 
 @dataclass(frozen=True)
@@ -167,6 +197,7 @@ class Config:
     problem: ProblemConfig = field(default_factory=ProblemConfig)
     preview: PreviewConfig = field(default_factory=PreviewConfig)
     rules: RulesConfig = field(default_factory=RulesConfig)
+    driver: DriverConfig = field(default_factory=DriverConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     codegen: CodegenConfig = field(default_factory=CodegenConfig)
     # Directory that relative paths (motor.map_csv) are resolved against.
@@ -195,6 +226,37 @@ class Config:
         return hashlib.sha256(blob).hexdigest()
 
 
+def per_unit_losses(peak_torque_nm: float, peak_power_w: float) -> dict[str, float]:
+    """The default machine's loss model (MotorConfig) scaled to another rating: every term is
+    the same fraction of the rated power at the same per-unit torque T/T_peak and per-unit
+    speed w/w_b (w_b = P_peak/T_peak), as for a geometrically similar machine at the same
+    current and flux densities. README ("Truck presets") checks the result against FASTSim's
+    large-motor efficiency curve."""
+    ref = MotorConfig()
+    p = peak_power_w / ref.peak_power_w
+    t = peak_torque_nm / ref.peak_torque_nm
+    wb = (peak_power_w / peak_torque_nm) / (ref.peak_power_w / ref.peak_torque_nm)
+    return {"copper_w_per_nm2": ref.copper_w_per_nm2 * p / t**2,
+            "hysteresis_w_s_per_rad": ref.hysteresis_w_s_per_rad * p / wb,
+            "eddy_w_s2_per_rad2": ref.eddy_w_s2_per_rad2 * p / wb**2,
+            "windage_w_s3_per_rad3": ref.windage_w_s3_per_rad3 * p / wb**3,
+            "constant_w": ref.constant_w * p,
+            "field_weakening_w": ref.field_weakening_w * p}
+
+
+# The heavy trucks' common ground (README, "Truck presets", gives each value's source): a
+# 40 t tractor-semitrailer on truck tyres, its drag area, and the truck cycles and routes.
+_TRUCK_VEHICLE = {"mass_kg": 40_000.0, "rolling_resistance": 0.005,
+                  "aero_coeff_kg_per_m": 0.5 * 1.2 * 0.546 * 10.4, "rotating_mass_factor": 1.03,
+                  "wheel_radius_m": 0.49}
+# Trained with the grade window (a constant-speed cruise differs only in its grade) and
+# annealed (binary_*, k_ramp: the 12-gear softmax otherwise saturates on a wrong gear
+# early); README ("Truck presets") has the figures behind each choice.
+_TRUCK_TRAINING = {"cycles": ["arb-transient", "epa55", "epa65", "regional"],
+                   "validation_cycle": "epa65", "use_grade": True, "binary_ramp": 0.6,
+                   "binary_start": 4.0, "k_ramp": 0.3}
+TRUCK_ROUTES = ("longhaul-hills", "longhaul-traffic")  # evaluated, never trained on
+
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},
     # As in the paper: no shift cost, no dwell, trained on NEDC only.
@@ -203,7 +265,33 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "training": {"cycles": ["nedc"], "validation_cycle": "nedc", "augment": False,
                      "w_binary": 0.05},
     },
+    # Mercedes-Benz eActros 600 class: two motors on an e-axle with a 4-speed gearbox,
+    # 600 kW peak.
+    "truck4": {
+        "vehicle": {**_TRUCK_VEHICLE, "transmission_efficiency": 0.97,
+                    "gear_ratios": [2.12, 1.65, 1.285, 1.0], "final_drive": 16.5},
+        "motor": {"peak_torque_nm": 1400.0, "peak_power_w": 600_000.0,
+                  "max_speed_rpm": 10_000.0, **per_unit_losses(1400.0, 600_000.0)},
+        "problem": {"shift_cost_j": 15_000.0},
+        "driver": {"speed_limit_kmh": 105.0},
+        "training": {**_TRUCK_TRAINING, "epochs": 150},
+        "codegen": {"windows": _TRUCK_TRAINING["cycles"]},
+    },
+    # Volvo FH Electric class: three motors, 490 kW, behind a 12-speed I-Shift AMT.
+    "truck12": {
+        "vehicle": {**_TRUCK_VEHICLE, "transmission_efficiency": 0.96,
+                    "gear_ratios": [14.94, 11.73, 9.04, 7.09, 5.54, 4.35, 3.44, 2.70, 2.08,
+                                    1.63, 1.27, 1.00], "final_drive": 3.08},
+        "motor": {"peak_torque_nm": 1875.0, "peak_power_w": 490_000.0,
+                  "max_speed_rpm": 6_000.0, **per_unit_losses(1875.0, 490_000.0)},
+        "problem": {"shift_cost_j": 15_000.0},
+        "driver": {"speed_limit_kmh": 105.0},
+        "training": {**_TRUCK_TRAINING, "epochs": 50},  # 12x the windows of one gear
+        "codegen": {"windows": _TRUCK_TRAINING["cycles"]},
+    },
 }
+
+MAX_GEARS = 16  # the C routines' allowed-gear masks are 32 bits; 16 keeps the tables small
 
 _SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "base_dir"}
 
@@ -284,8 +372,8 @@ def _apply(cfg: Config, raw: dict[str, Any], src: str) -> Config:
 def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
     if cfg.problem.horizon > 64:
         raise EcogearError(f"{src}: problem.horizon: at most 64 steps, got {cfg.problem.horizon}")
-    if len(cfg.vehicle.gear_ratios) > 8:
-        raise EcogearError(f"{src}: vehicle.gear_ratios: at most 8 gears")
+    if len(cfg.vehicle.gear_ratios) > MAX_GEARS:
+        raise EcogearError(f"{src}: vehicle.gear_ratios: at most {MAX_GEARS} gears")
     if list(cfg.vehicle.gear_ratios) != sorted(cfg.vehicle.gear_ratios, reverse=True):
         raise EcogearError(
             f"{src}: vehicle.gear_ratios: must be in descending order (1st gear first), "
@@ -306,6 +394,7 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
 
         named = [(f"training.cycles[{i}]", c) for i, c in enumerate(cfg.training.cycles)]
         named.append(("training.validation_cycle", cfg.training.validation_cycle))
+        named += [(f"codegen.windows[{i}]", c) for i, c in enumerate(cfg.codegen.windows)]
         for key, name in named:
             if name not in BUNDLED and not Path(cfg.cycle_path(name)).is_file():
                 raise EcogearError(f"{src}: {key}: {name!r} is neither a bundled cycle "

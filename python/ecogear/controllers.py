@@ -11,7 +11,9 @@ from .preview import Preview
 from .problem import Costs, CycleProblem, Window
 from .solvers.bonmin import BonminWindowSolver
 from .solvers.dp import solve_dp
-from .solvers.rules import RuleController, RuleParams, tune_rules
+from .solvers.ecomap import ECO_GRID, EcoMapController, EcoMapParams, EcoMapTable, tune_eco_map
+from .solvers.rules import RULE_GRID, RuleController, RuleParams, tune_rules
+from .solvers.tuning import grid_size
 from .vehicle import Vehicle
 
 
@@ -53,10 +55,11 @@ class Context:
     c_lib: str | None = None
     progress: Callable[[str, int], Callable[[int], None]] | None = None
     tuned_rule: RuleParams | None = None
+    tuned_eco_map: tuple[EcoMapParams, EcoMapTable] | None = None
     preview: Preview | None = None  # what every controller of the run is fed
 
 
-KNOWN = ("dp", "bonmin", "rule", "rule-tuned", "nn", "c")
+KNOWN = ("dp", "bonmin", "rule", "rule-tuned", "eco-map", "nn", "c")
 
 
 def build_controller(name: str, ctx: Context):
@@ -69,12 +72,17 @@ def build_controller(name: str, ctx: Context):
         return RuleController(ctx.vehicle, RuleParams.from_config(cfg.rules), "rule")
     if name == "rule-tuned":
         if ctx.tuned_rule is None:
-            from .solvers.rules import grid_size
-
-            tick = ctx.progress("tuning rule", grid_size()) if ctx.progress else None
+            tick = ctx.progress("tuning rule", grid_size(RULE_GRID)) if ctx.progress else None
             ctx.tuned_rule, _ = tune_rules(ctx.vehicle, ctx.training_problems(), ctx.costs,
                                            tick)
         return RuleController(ctx.vehicle, ctx.tuned_rule, "rule-tuned")
+    if name == "eco-map":
+        if ctx.tuned_eco_map is None:
+            tick = ctx.progress("tuning eco-map", grid_size(ECO_GRID)) if ctx.progress else None
+            ctx.tuned_eco_map = tune_eco_map(ctx.vehicle, ctx.training_problems(), ctx.costs,
+                                             tick)
+        params, table = ctx.tuned_eco_map
+        return EcoMapController(ctx.vehicle, table, params, ctx.costs)
     def no_dwell(what: str) -> None:
         if ctx.costs.dwell_steps > 1:
             raise EcogearError(f"--controller {name}: problem.min_dwell_s = "

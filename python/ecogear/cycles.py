@@ -7,6 +7,7 @@ constant acceleration, so a cycle of duration D has D/dt steps.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -40,7 +41,18 @@ _EUDC = [
     ("decel, clutch disengaged", 10, 0), ("idle", 20, 0),
 ]
 
-BUNDLED = ("nedc", "wltc3b", "udds")
+CAR_CYCLES = ("nedc", "wltc3b", "udds")  # the compact car's (default and paper presets)
+# Bundled time traces (data/cycles) and routes along distance (data/routes, or built here),
+# each with its source and licence in data/cycles/SOURCE.md.
+TRACE_FILES = {"wltc3b": "wltc3b.csv", "udds": "udds.csv", "arb-transient": "arb_transient.csv"}
+ROUTE_FILES = {"regional": "regional.vdri", "longhaul-hills": "longhaul_hills.vdri",
+               "longhaul-traffic": "longhaul_traffic.vdri"}
+# The EPA Phase 2 highway cruise cycles (40 CFR 1037.510): a speed setpoint in mph over the
+# grade profile of 40 CFR 1037 Appendix IV along distance.
+EPA_CRUISE_MPH = {"epa55": 55.0, "epa65": 65.0}
+ROUTES = (*ROUTE_FILES, *EPA_CRUISE_MPH)
+BUNDLED = ("nedc", *TRACE_FILES, *ROUTES)
+MPH = 0.44704  # m/s
 MAX_ACCEL_MPS2 = 10.0  # beyond it a cycle (or a recorded prediction) is refused
 MAX_PLAUSIBLE_MPS = 100.0  # 360 km/h: a speed_mps column above it is probably km/h
 MAX_GRADE = 0.5  # rise over run (27 degrees): beyond it a cycle or a C input is refused
@@ -174,19 +186,78 @@ def parse_cycle_csv(path: Path, dt: float, name: str | None = None) -> Cycle:
     return Cycle(name or path.stem, dt, speed, step_grade)
 
 
-def load_cycle(spec: str, dt: float = 1.0) -> Cycle:
-    """A bundled cycle by name, or a CSV path."""
+def _data(folder: str, name: str) -> Path:
+    return Path(str(resources.files("ecogear") / "data" / folder / name))
+
+
+def epa_grade_profile() -> tuple[np.ndarray, np.ndarray]:
+    """The Phase 2 cruise grade profile along distance (m, rise over run): NREL T3CO's 55 and
+    65 mph cruise cycles sample 40 CFR 1037 Appendix IV every second at d = v t; merged, the
+    samples lie 12 m apart on average (SOURCE.md: they equal the regulation's table)."""
+    d, g = [], []
+    for name in ("epa_ph2_55mph.csv", "epa_ph2_65mph.csv"):
+        rows = list(csv.reader(_data("cycles", name).read_text(encoding="utf-8").splitlines()))
+        a = np.array([[float(x) for x in r] for r in rows[1:] if r])
+        d.append(a[:, 0] * a[:, 1])
+        g.append(a[:, 2])
+    dist, grade = np.concatenate(d), np.concatenate(g)
+    order = np.argsort(dist, kind="stable")
+    dist, grade = dist[order], grade[order]
+    keep = np.concatenate([[True], np.diff(dist) > 1e-6])
+    return dist[keep], grade[keep]
+
+
+def load_route(spec: str):
+    """A bundled route by name, or a route file (VECTO format)."""
+    from .route import Route, parse_route_csv
+
+    if spec in EPA_CRUISE_MPH:
+        dist, grade = epa_grade_profile()
+        v = EPA_CRUISE_MPH[spec] * MPH
+        return Route(spec, dist, np.full(len(dist), v), grade, np.zeros(len(dist)), flying=True)
+    if spec in ROUTE_FILES:
+        return parse_route_csv(_data("routes", ROUTE_FILES[spec]), name=spec)
+    return parse_route_csv(Path(spec))
+
+
+_DRIVEN: dict[tuple, Cycle] = {}
+
+
+def _drive(spec: str, dt: float, vehicle) -> Cycle:
+    """A route driven by the config's driver model, once per vehicle and step."""
+    from .route import drive
+
+    cfg = vehicle.cfg
+    key = (spec, dt, json.dumps([cfg.to_dict()[k] for k in ("vehicle", "motor", "driver")],
+                                sort_keys=True), cfg.base_dir)
+    if key not in _DRIVEN:
+        _DRIVEN[key] = drive(load_route(spec), vehicle, cfg.driver, dt)
+    return _DRIVEN[key]
+
+
+def is_route(spec: str) -> bool:
+    from .route import is_route_file
+
+    return spec in ROUTES or (spec not in BUNDLED and is_route_file(Path(spec)))
+
+
+def load_cycle(spec: str, dt: float = 1.0, vehicle=None) -> Cycle:
+    """A bundled cycle or route by name, or a file: a time trace (CSV) or a route along
+    distance (VECTO format), which `vehicle` drives with its config's driver model."""
+    if is_route(spec):
+        if vehicle is None:
+            raise EcogearError(f"--cycle: {spec!r} is a route: it needs a vehicle to drive it")
+        return _drive(spec, dt, vehicle)
     if spec == "nedc":
         t = np.arange(len(nedc_trace()), dtype=float)
         _, v = resample(t, nedc_trace(), dt)
         return Cycle("nedc", dt, v, np.zeros(len(v) - 1))
-    if spec in BUNDLED:
-        ref = resources.files("ecogear") / "data" / "cycles" / f"{spec}.csv"
-        with resources.as_file(ref) as p:
-            return parse_cycle_csv(Path(p), dt, name=spec)
+    if spec in TRACE_FILES:
+        return parse_cycle_csv(_data("cycles", TRACE_FILES[spec]), dt, name=spec)
     path = Path(spec)
-    if path.suffix.lower() != ".csv" and not path.exists():
+    if path.suffix.lower() not in (".csv", ".vdri") and not path.exists():
         raise EcogearError(
-            f"--cycle: {spec!r} is neither a bundled cycle ({', '.join(BUNDLED)}) nor a CSV file"
+            f"--cycle: {spec!r} is neither a bundled cycle ({', '.join(BUNDLED)}) nor a file "
+            "(a CSV time trace or a VECTO .vdri route)"
         )
     return parse_cycle_csv(path, dt)

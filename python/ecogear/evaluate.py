@@ -51,12 +51,12 @@ def evaluate(
     n = cfg.problem.horizon
     dt = cfg.problem.dt_s
     preview = preview_from(cfg, vehicle.top_speed_mps, preview_model)
-    loaded = [load_cycle(c, dt) for c in cycles]
+    loaded = [load_cycle(c, dt, vehicle) for c in cycles]
     problems = [CycleProblem(c, vehicle, n, preview) for c in loaded]
     ctx = Context(
         cfg, vehicle, costs,
-        training_problems=lambda: [CycleProblem(load_cycle(cfg.cycle_path(c), dt), vehicle, n)
-                                   for c in cfg.training.cycles],
+        training_problems=lambda: [CycleProblem(load_cycle(cfg.cycle_path(c), dt, vehicle),
+                                                vehicle, n) for c in cfg.training.cycles],
         model_dir=model_dir, c_lib=c_lib, progress=_bar if show_progress else None,
         preview=preview, tuned_rule=tuned_rule,
     )
@@ -81,7 +81,13 @@ def evaluate(
                 plot_preview(plot_dir, problem)
     if ctx.tuned_rule is not None:
         out["rule_tuned_params"] = vars(ctx.tuned_rule)
+    if ctx.tuned_eco_map is not None:
+        out["eco_map_params"] = vars(ctx.tuned_eco_map[0])
     return out
+
+
+# The shift schedules every controller's saving is given against; eco-map's is the headline.
+BASELINES = ("rule", "rule-tuned", "eco-map")
 
 
 def pct_above(value: float, ref: float) -> float:
@@ -106,7 +112,7 @@ def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs,
         if "dp" in by and r.controller != "dp":
             e["gap_to_dp_pct"] = pct_above(r.objective_j, by["dp"].objective_j)
             e["differs_from_dp"] = float(np.mean(r.gears != by["dp"].gears))
-        for base in ("rule", "rule-tuned"):
+        for base in BASELINES:
             if base in by and r.controller != base:
                 e[f"saving_vs_{base.replace('-', '_')}_pct"] = -pct_above(r.energy_j,
                                                                           by[base].energy_j)

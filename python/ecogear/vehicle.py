@@ -34,7 +34,7 @@ class StepTable:
     energy_j[k, g]: motor energy of step k in gear g (torque saturated if infeasible);
     feasible[k, g]: gear g respects the motor's speed limit and torque envelope;
     allowed[k, g]: feasible, or -- where no gear is -- the least-bad gears (speed-feasible,
-    torque saturated). Solvers choose only allowed gears.
+    the most wheel torque, torque saturated). Solvers choose only allowed gears.
     """
 
     energy_j: np.ndarray
@@ -52,6 +52,18 @@ class StepTable:
             self.energy_j[s], self.feasible[s], self.allowed[s], self.torque_nm[s],
             self.speed_rad_s[s],
         )
+
+
+@dataclass(frozen=True)
+class OperatingPoints:
+    """The motor in every gear (last axis) for a wheel force at a speed."""
+
+    torque_nm: np.ndarray  # saturated at the envelope
+    speed_rad_s: np.ndarray
+    t_max_nm: np.ndarray  # the envelope at that speed
+    power_w: np.ndarray  # electrical, P_m(T, n)
+    speed_ok: np.ndarray  # within the speed limit
+    feasible: np.ndarray  # and within the torque envelope
 
 
 class Vehicle:
@@ -87,33 +99,44 @@ class Vehicle:
         self, speed: np.ndarray, accel: np.ndarray, grade: np.ndarray | None = None
     ) -> StepTable:
         """Energy and feasibility of each step (start speed, constant accel) in each gear."""
-        cv = self.cfg.vehicle
         dt = self.cfg.problem.dt_s
         speed = np.asarray(speed, dtype=float)
         accel = np.asarray(accel, dtype=float)
         grade = np.zeros_like(speed) if grade is None else np.asarray(grade, dtype=float)
         v_end = np.maximum(speed + accel * dt, 0.0)
         v_mid = 0.5 * (speed + v_end)
-        wheel_torque = self.wheel_force(v_mid, accel, grade) * cv.wheel_radius_m
-        w = self.motor_speed(v_mid)
-        w_peak = self.motor_speed(np.maximum(speed, v_end))
-        tw = wheel_torque[..., None]
-        eta = cv.transmission_efficiency
-        t_req = np.where(tw >= 0, tw / (self.ratios * eta), tw * eta / self.ratios)
-        t_max = self.motor.max_torque(w)
-        speed_ok = w_peak <= self.motor.max_speed * (1 + LIMIT_TOL)
-        torque_ok = t_req <= t_max * (1 + LIMIT_TOL)
-        feasible = speed_ok & torque_ok
-        # Regeneration down to the envelope; the friction brake takes the rest.
-        torque = np.clip(t_req, -t_max, t_max)
-        energy = self.motor.power(torque, w) * dt
+        force = self.wheel_force(v_mid, accel, grade)
+        op = self.operating_points(v_mid, np.maximum(speed, v_end), force)
+        speed_ok, feasible = op.speed_ok, op.feasible
+        energy = op.power_w * dt
         allowed = feasible.copy()
         none = ~feasible.any(axis=-1)
         if none.any():
-            fallback = np.where(speed_ok.any(axis=-1, keepdims=True), speed_ok, False)
+            # The trace is beyond the vehicle: the speed-feasible gears that pull hardest
+            # (the most wheel torque, t_max * ratio; equal in the constant-power range), so no
+            # controller can book less energy by delivering less.
+            pull = np.where(speed_ok, op.t_max_nm * self.ratios, -np.inf)
+            most = pull.max(axis=-1, keepdims=True)
+            fallback = speed_ok & (pull >= most * (1 - LIMIT_TOL))
             # Over-speed in every gear (beyond top speed): the tallest gear.
             tallest = np.zeros_like(fallback)
             tallest[..., -1] = True
             fallback = np.where(fallback.any(axis=-1, keepdims=True), fallback, tallest)
             allowed = np.where(none[..., None], fallback, feasible)
-        return StepTable(energy, feasible, allowed, torque, w)
+        return StepTable(energy, feasible, allowed, op.torque_nm, op.speed_rad_s)
+
+    def operating_points(self, v_mid: np.ndarray, v_peak: np.ndarray,
+                         force: np.ndarray) -> OperatingPoints:
+        """Every gear's motor operating point for a wheel force at a (mid-step) speed, eqs.
+        (2) and (6): shape (..., G). v_peak: the highest speed of the step (speed limit)."""
+        cv = self.cfg.vehicle
+        tw = (np.asarray(force) * cv.wheel_radius_m)[..., None]
+        w = self.motor_speed(v_mid)
+        eta = cv.transmission_efficiency
+        t_req = np.where(tw >= 0, tw / (self.ratios * eta), tw * eta / self.ratios)
+        t_max = self.motor.max_torque(w)
+        speed_ok = self.motor_speed(v_peak) <= self.motor.max_speed * (1 + LIMIT_TOL)
+        feasible = speed_ok & (t_req <= t_max * (1 + LIMIT_TOL))
+        # Regeneration down to the envelope; the friction brake takes the rest.
+        torque = np.clip(t_req, -t_max, t_max)
+        return OperatingPoints(torque, w, t_max, self.motor.power(torque, w), speed_ok, feasible)

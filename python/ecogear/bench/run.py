@@ -16,7 +16,7 @@ import numpy as np
 from ..codegen.generate import generate
 from ..codegen.targets import CROSS, TARGETS
 from ..config import Config, config_from_dict
-from ..cycles import BUNDLED, load_cycle
+from ..cycles import load_cycle
 from ..nn.artifacts import check_matches, load_net, read_manifest
 from ..nn.features import window_features
 from ..paper import bench_figures
@@ -65,7 +65,7 @@ def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str) 
 def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
               counts: dict[str, int] | None = None, windows: Sequence[str] | None = None,
               cfg: Config | None = None, targets: Sequence[str] = CROSS) -> dict:
-    """windows: the cycles the benchmark windows come from (default: the bundled three);
+    """windows: the cycles the benchmark windows come from (default: codegen.windows);
     cfg: a config the model must belong to (else the manifest's); targets: the cross
     targets both routines (network and DP) are measured on."""
     n = {"ctypes": 20000, "onnxruntime": 5000, "pytorch": 3000, "dp_python": 1000,
@@ -78,9 +78,9 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     cfg = model_cfg  # the generated C is the model's; the DP and Bonmin solve its problem
     prefix = cfg.codegen.prefix
     vehicle, costs = Vehicle(cfg), costs_from(cfg)
-    windows = list(windows or BUNDLED)
-    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
-                for c in windows]
+    windows = list(windows or [cfg.cycle_path(c) for c in cfg.codegen.windows])
+    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s, vehicle), vehicle,
+                             cfg.problem.horizon) for c in windows]
     speed, accel, gears = bench_windows(problems)
 
     command = shlex.join(["ecogear-bench", "--model", str(model_dir)])

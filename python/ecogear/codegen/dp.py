@@ -12,7 +12,6 @@ import numpy as np
 
 from ..bench.windows import sample_windows
 from ..config import Config
-from ..cycles import BUNDLED
 from ..preview import preview_from
 from ..problem import Costs, costs_from
 from ..solvers.dp import solve_dp
@@ -99,7 +98,7 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     preview = preview_from(cfg, vehicle.top_speed_mps)
     ctx = physics_context(cfg, vehicle, preview.describe(), n, g, dp_hash(cfg), cfg.digest(),
                           command)
-    bench_cycles = list(bench_cycles or BUNDLED)
+    bench_cycles = list(bench_cycles or [cfg.cycle_path(c) for c in cfg.codegen.windows])
     problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
     ctx.update(controller="dp", num_inputs=0, cases=_golden(vehicle, cfg, problems, n, g),
                tol_objective=format(TOL_OBJECTIVE, "g"),

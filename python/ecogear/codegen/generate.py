@@ -310,13 +310,15 @@ def with_prefix(cfg: Config, prefix: str | None) -> Config:
 
 def golden_problems(cfg: Config, vehicle: Vehicle,
                     bench_cycles: Sequence[str]) -> tuple[list, list]:
-    """The bundled cycles as the routine will see them (NEDC first), for the golden windows:
-    from its own predictor for a measured-signals preview, else the true windows (any window
-    is a valid input); and the benchmark's cycles."""
+    """The config's window cycles (codegen.windows) as the routine will see them, for the
+    golden windows: from its own predictor for a measured-signals preview, else the true
+    windows (any window is a valid input); and the benchmark's cycles."""
     preview = preview_from(cfg, vehicle.top_speed_mps)
-    problems = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon,
-                             preview if preview.measured else None) for c in BUNDLED]
-    bench = [CycleProblem(load_cycle(c, cfg.problem.dt_s), vehicle, cfg.problem.horizon)
+    dt = cfg.problem.dt_s
+    problems = [CycleProblem(load_cycle(cfg.cycle_path(c), dt, vehicle), vehicle,
+                             cfg.problem.horizon, preview if preview.measured else None)
+                for c in cfg.codegen.windows]
+    bench = [CycleProblem(load_cycle(c, dt, vehicle), vehicle, cfg.problem.horizon)
              for c in bench_cycles]
     return problems, bench
 
@@ -337,7 +339,7 @@ def render(model_dir: Path, prefix: str | None, command: str,
                            f"weights in model.onnx ({digest[:12]})")
     vehicle = Vehicle(cfg)
     ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
-    bench_cycles = list(bench_cycles or BUNDLED)
+    bench_cycles = list(bench_cycles or [cfg.cycle_path(c) for c in cfg.codegen.windows])
     problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
     net = manifest["network"]
     spec = NetSpec(net["horizon"], net["num_gears"], tuple(net["hidden"]),
@@ -370,8 +372,8 @@ def inputs_digest(manifest: dict, prefix: str, bench_cycles: Sequence[str] = BUN
             h.update(Path(c).read_bytes())
     h.update(json.dumps({"manifest": manifest, "prefix": prefix, "version": __version__},
                         sort_keys=True).encode())
-    cycles = Path(str(resources.files("ecogear") / "data" / "cycles"))
-    for folder in (templates_dir(), runtime_dir(), cycles):
+    data = Path(str(resources.files("ecogear") / "data"))
+    for folder in (templates_dir(), runtime_dir(), data):
         for f in sorted(folder.rglob("*")):
             if f.is_file() and not f.name.endswith((".py", ".pyc")):
                 h.update(f.relative_to(folder).as_posix().encode() + b"\0" + f.read_bytes())

@@ -12,6 +12,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from ..cycles import KMH, Cycle, load_cycle
 from ..preview import Preview
 from ..problem import CycleProblem
+from ..route import Capability
 from ..vehicle import Vehicle
 
 
@@ -50,20 +51,35 @@ def concat(sets: Sequence[WindowSet]) -> WindowSet:
                        for f in ("speed", "accel", "grade", "energy", "allowed", "gear")))
 
 
-def synthetic_cycle(rng: np.random.Generator, duration_s: int, dt: float,
-                    with_grade: bool) -> Cycle:
-    """Random accelerate / cruise / brake / stop segments within +-3 m/s^2 and 140 km/h."""
+def synthetic_cycle(rng: np.random.Generator, duration_s: int, dt: float, with_grade: bool,
+                    vehicle: Vehicle) -> Cycle:
+    """Random accelerate / cruise / brake / stop segments within +-3 m/s^2 and 140 km/h (or
+    the vehicle's top speed and the driver's speed limit, if lower), each acceleration step
+    capped at what the vehicle can do at its best gear (ecogear.route's capability), so the
+    trace stays within the vehicle; with_grade: a random grade within +-6 % per minute."""
+    cap = Capability(vehicle, dt)
+    top_kmh = min(140.0, 0.98 * vehicle.top_speed_mps / KMH)
+    if vehicle.cfg.driver.speed_limit_kmh > 0:
+        top_kmh = min(top_kmh, vehicle.cfg.driver.speed_limit_kmh)
+    blocks = (np.random.default_rng(int(rng.integers(2**32))).uniform(-0.06, 0.06, 10**5)
+              if with_grade else None)
     v = [0.0]
     while len(v) * dt < duration_s:
-        target = 0.0 if rng.random() < 0.15 else rng.uniform(5, 140) * KMH
+        target = 0.0 if rng.random() < 0.15 else rng.uniform(5, top_kmh) * KMH
         rate = rng.uniform(0.2, 3.0) if target > v[-1] else rng.uniform(0.3, 3.0)
         while abs(v[-1] - target) > 1e-9:
             step = np.clip(target - v[-1], -rate * dt, rate * dt)
+            if step > 0:
+                g = 0.0 if blocks is None else float(blocks[(len(v) - 1) // 60])
+                step = cap.limit(v[-1], step / dt, g) * dt
+                if step < 1e-3 * dt:  # the vehicle cannot get closer: cruise here
+                    target = v[-1]
+                    step = 0.0
             v.append(v[-1] + step)
         v.extend([target] * int(rng.integers(1, 30)))
     speed = np.maximum(np.array(v), 0.0)
-    grade = (np.repeat(rng.uniform(-0.06, 0.06, len(speed) // 60 + 1), 60)[: len(speed) - 1]
-             if with_grade else np.zeros(len(speed) - 1))
+    grade = (np.repeat(blocks[: len(speed) // 60 + 1], 60)[: len(speed) - 1]
+             if blocks is not None else np.zeros(len(speed) - 1))
     return Cycle("synthetic", dt, speed, grade)
 
 
@@ -72,14 +88,14 @@ def training_problems(vehicle: Vehicle, cycles: Sequence[str], horizon: int, dt:
                       preview: Preview | None = None) -> list[CycleProblem]:
     """The training cycles (and their augmented copies) as problems fed `preview`."""
     rng = np.random.default_rng(seed)
-    base = [load_cycle(c, dt) for c in cycles]
+    base = [load_cycle(c, dt, vehicle) for c in cycles]
     all_cycles = list(base)
     if augment:
         for c in base:
             for s in (0.85, 1.15):
                 all_cycles.append(Cycle(f"{c.name}x{s}", dt, c.speed_mps * s, c.grade))
         total = int(sum(c.duration_s for c in base))
-        all_cycles.append(synthetic_cycle(rng, total, dt, use_grade))
+        all_cycles.append(synthetic_cycle(rng, total, dt, use_grade, vehicle))
     return [CycleProblem(c, vehicle, horizon, preview) for c in all_cycles]
 
 

@@ -58,9 +58,11 @@ class GearNet(nn.Module):
         z = self.mlp((x - self.in_mean) / self.in_std)
         return z.reshape(-1, self.spec.horizon, self.spec.num_gears)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Relaxed binary controls B = softmax(K z) over gears: (batch, N, G)."""
-        return torch.softmax(self.spec.softargmax_k * self.logits(x), dim=-1)
+    def forward(self, x: torch.Tensor, k: float | None = None) -> torch.Tensor:
+        """Relaxed binary controls B = softmax(K z) over gears: (batch, N, G); k: another K
+        (training's continuation), else the spec's."""
+        k = self.spec.softargmax_k if k is None else k
+        return torch.softmax(k * self.logits(x), dim=-1)
 
     def linear_layers(self) -> list[nn.Linear]:
         return [m for m in self.mlp if isinstance(m, nn.Linear)]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import io
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -32,8 +33,35 @@ from .loss import binary_penalty, relaxed_objective, training_costs
 from .model import GearNet, NetSpec
 from .rollout import RolloutData, rollout_data, rollout_loss
 
-COST_SCALE_J = 1000.0  # per-step costs in kJ
-COST_CAP = 5.0  # a disallowed gear costs 5 kJ more than the best one
+
+def round_125(x: float) -> float:
+    """The nearest of 1, 2 and 5 times a power of ten (in ratio): nearby vehicles share a
+    scale, and the same data gives the same number bit for bit."""
+    k = math.floor(math.log10(x))
+    return min((m * 10.0**e for e in (k, k + 1) for m in (1, 2, 5)),
+               key=lambda c: abs(math.log(c / x)))
+
+
+def cost_scales(cfg: Config, ws: WindowSet) -> dict[str, Any]:
+    """The loss's per-step cost scale and cap (J), unless the config sets them:
+    - scale: the mean of the shift cost and the median energy spread between the allowed
+      gears of a step (a decision's typical stake), rounded to 1-2-5; the compact car's is
+      1 kJ, the trucks' 10 kJ;
+    - cap (what a disallowed gear costs, and the most an allowed one can): 5 scales, and at
+      least two shifts, so that a disallowed gear never costs less than leaving it.
+    Costs are divided by the scale, so the binary penalty B(1-B) weighs the same against a
+    decision's stake on every vehicle."""
+    tc, shift = cfg.training, cfg.problem.shift_cost_j
+    g = ws.energy.shape[-1]
+    e, a = ws.energy[::g, 0], ws.allowed[::g, 0]  # every window's first step once
+    multi = a.sum(-1) > 1
+    spread = float(np.median((np.where(a, e, -np.inf).max(-1) - np.where(a, e, np.inf).min(-1))
+                             [multi])) if multi.any() else 0.0
+    stake = 0.5 * (shift + spread)
+    scale = tc.cost_scale_j or (round_125(stake) if stake > 0 else 1000.0)
+    cap = tc.cost_cap_j or max(5.0 * scale, 2.0 * shift)
+    return {"cost_scale_j": scale, "cost_cap_j": cap, "median_energy_spread_j": spread,
+            "derived": {"scale": tc.cost_scale_j == 0, "cap": tc.cost_cap_j == 0}}
 
 
 @dataclass
@@ -47,9 +75,10 @@ def spec_from(cfg: Config, num_gears: int) -> NetSpec:
     return NetSpec(cfg.problem.horizon, num_gears, tuple(t.hidden), t.softargmax_k, t.use_grade)
 
 
-def _tensors(ws: WindowSet, spec: NetSpec) -> tuple[torch.Tensor, ...]:
+def _tensors(ws: WindowSet, spec: NetSpec, scales: dict) -> tuple[torch.Tensor, ...]:
     x = window_features(ws.speed, ws.accel, ws.gear, spec, ws.grade)
-    costs = training_costs(ws.energy, ws.allowed, COST_SCALE_J, COST_CAP)
+    scale = scales["cost_scale_j"]
+    costs = training_costs(ws.energy, ws.allowed, scale, scales["cost_cap_j"] / scale)
     g0 = np.eye(spec.num_gears, dtype=np.float32)[ws.gear]
     return torch.from_numpy(x), torch.from_numpy(costs), torch.from_numpy(g0)
 
@@ -98,8 +127,15 @@ def _select_now(epoch: int, all_epochs: int, every: int) -> bool:
     return every > 0 and done >= all_epochs // 3 and (done % every == 0 or done == all_epochs)
 
 
+def _ramp(epoch: int, length: float, start: float) -> float:
+    """A continuation's factor at `epoch`: from `start` to 1 over `length` epochs (1 at once
+    for length 0)."""
+    return 1.0 if length <= 0 else start + (1.0 - start) * min(1.0, epoch / length)
+
+
 def _window_epoch(net: GearNet, opt: torch.optim.Optimizer, x: torch.Tensor, c: torch.Tensor,
-                  g0: torch.Tensor, gen: torch.Generator, tc, shift: float) -> float:
+                  g0: torch.Tensor, gen: torch.Generator, tc, shift: float, k: float,
+                  w_binary: float) -> float:
     """One pass over the windows (the paper's loss); the mean loss."""
     n = len(x)
     perm = torch.randperm(n, generator=gen)
@@ -107,9 +143,9 @@ def _window_epoch(net: GearNet, opt: torch.optim.Optimizer, x: torch.Tensor, c: 
     total = torch.zeros(())
     for i in range(0, n, tc.batch_size):
         sl = slice(i, i + tc.batch_size)
-        b = net(xp[sl])
+        b = net(xp[sl], k)
         loss = (tc.w_cost * relaxed_objective(b, cp[sl], gp[sl], shift)
-                + tc.w_binary * binary_penalty(b)).mean()
+                + w_binary * binary_penalty(b)).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -152,6 +188,7 @@ class _Setup:
     net: GearNet
     opt: torch.optim.Optimizer
     shift: float
+    scales: dict
     val: CycleProblem
     dp_obj: float
     gen: torch.Generator
@@ -176,11 +213,13 @@ def _setup(cfg: Config) -> _Setup:
         vehicle, cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment, tc.use_grade,
         tc.seed, dataclasses.replace(preview, realisation=preview.realisation + r))]
     ws = training_windows(problems, vehicle.num_gears)
-    x, c, g0 = _tensors(ws, spec)
+    scales = cost_scales(cfg, ws)
+    x, c, g0 = _tensors(ws, spec, scales)
     net = GearNet(spec)
     net.in_mean.copy_(x.mean(0))
     net.in_std.copy_(x.std(0).clamp_min(1e-3))
-    val = CycleProblem(load_cycle(cfg.cycle_path(tc.validation_cycle), cfg.problem.dt_s),
+    val = CycleProblem(load_cycle(cfg.cycle_path(tc.validation_cycle), cfg.problem.dt_s,
+                                  vehicle),
                        vehicle, cfg.problem.horizon, preview_from(cfg, vehicle.top_speed_mps))
     # The yardstick is the exact MPC with the true future, whatever the preview.
     val_true = CycleProblem(val.cycle, vehicle, cfg.problem.horizon)
@@ -191,7 +230,7 @@ def _setup(cfg: Config) -> _Setup:
         vehicle=vehicle, costs=costs, spec=spec, preview=preview, reps=reps,
         problems=problems, x=x, c=c, g0=g0, net=net,
         opt=torch.optim.Adam(net.parameters(), lr=tc.learning_rate),
-        shift=costs.shift_cost_j / COST_SCALE_J, val=val,
+        shift=costs.shift_cost_j / scales["cost_scale_j"], scales=scales, val=val,
         dp_obj=simulate(val_true, DPController(costs), costs).objective_j,
         gen=torch.Generator().manual_seed(tc.seed), window_epochs=window_epochs,
         all_epochs=window_epochs + tc.rollout_epochs,
@@ -207,6 +246,8 @@ def _metrics(cfg: Config, s: _Setup, history: list[float], best: dict, gap: floa
         "rollout_epochs": tc.rollout_epochs,
         "preview_realisations": s.reps,
         "windows": len(s.x),
+        # the loss's per-step cost scale and cap, and how they were chosen
+        "cost_scales": s.scales,
         "final_loss": history[-1],
         "loss_history": history[:: max(1, len(history) // 50)],
         "validation_cycle": tc.validation_cycle,
@@ -258,8 +299,9 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
             start, history = int(state["epoch"]), list(state["history"])
             gap, before = float(state["gap"]), float(state["seconds"])
             best = state["best"]
-        roll = (rollout_data(s.problems, tc.use_grade, tc.rollout_steps, COST_SCALE_J, COST_CAP)
-                if tc.rollout_epochs else None)
+        scale = s.scales["cost_scale_j"]
+        roll = (rollout_data(s.problems, tc.use_grade, tc.rollout_steps, scale,
+                             s.scales["cost_cap_j"] / scale) if tc.rollout_epochs else None)
         bar = tqdm(range(start, all_epochs), desc="training",
                    disable=not show_progress or None, dynamic_ncols=True, initial=start,
                    total=all_epochs)
@@ -267,7 +309,12 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         try:
             for epoch in bar:
                 if epoch < s.window_epochs:
-                    mean_loss = _window_epoch(net, opt, s.x, s.c, s.g0, gen, tc, s.shift)
+                    shift = s.shift * _ramp(epoch, tc.shift_ramp * s.window_epochs, 0.0)
+                    k = s.spec.softargmax_k * _ramp(epoch, tc.k_ramp * s.window_epochs, 0.1)
+                    r = _ramp(epoch, tc.binary_ramp * s.window_epochs, 0.0)
+                    w_binary = r * tc.w_binary - (1.0 - r) * tc.binary_start
+                    mean_loss = _window_epoch(net, opt, s.x, s.c, s.g0, gen, tc, shift, k,
+                                              w_binary)
                 else:
                     assert roll is not None
                     for group in opt.param_groups:

@@ -10,7 +10,6 @@ that is not allowed is replaced by the nearest allowed one.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -18,8 +17,8 @@ import numpy as np
 
 from ..config import RulesConfig
 from ..problem import Costs, CycleProblem, Window
-from ..sim import simulate
 from ..vehicle import Vehicle
+from .tuning import grid_search
 
 
 def nearest_allowed(allowed_row: np.ndarray, gear: int) -> int:
@@ -80,18 +79,6 @@ def tune_rules(
 ) -> tuple[RuleParams, float]:
     """Grid search of the schedule on the given (training) cycles; minimises the summed
     closed-loop objective. Returns the best parameters and that objective (J)."""
-    best, best_obj = None, np.inf
-    for up, gain, hyst in itertools.product(*RULE_GRID.values()):
-        params = RuleParams(up, gain, hyst)
-        ctrl = RuleController(vehicle, params, "rule-tuned")
-        obj = sum(simulate(p, ctrl, costs).objective_j for p in problems)
-        if obj < best_obj:
-            best, best_obj = params, obj
-        if progress is not None:
-            progress(1)
-    assert best is not None
-    return best, float(best_obj)
-
-
-def grid_size() -> int:
-    return int(np.prod([len(v) for v in RULE_GRID.values()]))
+    best, obj = grid_search(lambda **p: RuleController(vehicle, RuleParams(**p), "rule-tuned"),
+                            RULE_GRID, problems, costs, progress)
+    return RuleParams(**best), obj

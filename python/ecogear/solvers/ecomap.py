@@ -1,0 +1,114 @@
+"""`eco-map`: the static economy shift schedule a calibration engineer would ship.
+
+Offline, for every cell of a (vehicle speed, wheel force) grid, every gear's electrical power
+is computed from the motor map (the model every solver uses), and the economy gear of the
+cell is the allowed one that draws the least. On the road the schedule reads only the
+current step, the driver's demand now (as `rule` does), looks its cell up and shifts to the
+economy gear with hysteresis:
+- the saving must pay back the shift cost within `hold_s` seconds (saving > shift cost /
+  hold_s) and be at least `deadband` of the current gear's power;
+- the same economy gear must have been asked for `persist` steps in a row (a debounce).
+A gear that is not allowed at the step is left at once for the best allowed one. The three
+parameters are grid-searched in closed loop on the training cycles, as rule-tuned's are.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..problem import Costs, CycleProblem, Window
+from ..vehicle import Vehicle
+from .tuning import grid_search
+
+KMH = 1 / 3.6
+SPEED_CELL_KMH = 1.0
+FORCE_CELL = 0.0025  # of the vehicle's weight m g (a quarter of a percent of grade)
+FORCE_RANGE = 0.4  # cells span +-0.4 m g (a 40 % climb, or hard braking)
+
+ECO_GRID = {"hold_s": (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0),
+            "deadband": (0.0, 0.02, 0.05),
+            "persist": (1, 2, 3, 5)}
+
+
+@dataclass(frozen=True)
+class EcoMapParams:
+    hold_s: float
+    deadband: float
+    persist: int
+
+
+class EcoMapTable:
+    """Every gear's electrical power (W; inf where the gear cannot drive it) on the grid."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        v = vehicle.cfg.vehicle
+        self.weight = v.mass_kg * v.gravity_mps2
+        top = vehicle.top_speed_mps / KMH
+        self.speeds = np.arange(0.0, top + SPEED_CELL_KMH, SPEED_CELL_KMH) * KMH
+        k = round(FORCE_RANGE / FORCE_CELL)
+        self.forces = np.arange(-k, k + 1) * FORCE_CELL * self.weight
+        vs, fs = np.meshgrid(self.speeds, self.forces, indexing="ij")
+        op = vehicle.operating_points(vs, vs, fs)
+        self.power_w = np.where(op.feasible, op.power_w, np.inf)
+
+    def cell(self, speed: float, force: float) -> np.ndarray:
+        """The gears' power in the cell nearest to (speed, force)."""
+        i = min(max(round(speed / (SPEED_CELL_KMH * KMH)), 0), len(self.speeds) - 1)
+        j = min(max(round(force / (FORCE_CELL * self.weight)) + len(self.forces) // 2, 0),
+                len(self.forces) - 1)
+        return self.power_w[i, j]
+
+
+class EcoMapController:
+    uses_preview = False  # reads the current step's demand only, never the preview
+    name = "eco-map"
+
+    def __init__(self, vehicle: Vehicle, table: EcoMapTable, params: EcoMapParams,
+                 costs: Costs) -> None:
+        self.vehicle, self.table, self.params = vehicle, table, params
+        self.threshold_w = costs.shift_cost_j / params.hold_s
+        self._asked, self._count = -1, 0
+
+    def decide(self, window: Window, gear: int, held_steps: int) -> int:
+        if window.t == 0:  # a new run: the debounce starts over
+            self._asked, self._count = -1, 0
+        allowed = window.table.allowed[0]
+        v0, a0 = float(window.speed_mps[0]), float(window.accel_mps2[0])
+        dt = self.vehicle.cfg.problem.dt_s
+        v_mid = 0.5 * (v0 + max(v0 + a0 * dt, 0.0))
+        force = float(self.vehicle.wheel_force(np.array(v_mid), np.array(a0),
+                                               np.array(float(window.grade[0]))))
+        power = np.where(allowed, self.table.cell(v_mid, force), np.inf)
+        if not np.isfinite(power).any():  # outside the map's feasible cells
+            power = np.where(allowed, 0.0, np.inf)
+        best = int(np.argmin(power))
+        if not allowed[gear]:
+            self._asked, self._count = -1, 0
+            return best
+        p = self.params
+        saving = power[gear] - power[best]
+        wants = best != gear and saving > self.threshold_w and \
+            saving > p.deadband * abs(power[gear])
+        if not wants:
+            self._asked, self._count = -1, 0
+            return gear
+        self._count = self._count + 1 if best == self._asked else 1
+        self._asked = best
+        if self._count >= p.persist:
+            self._asked, self._count = -1, 0
+            return best
+        return gear
+
+
+def tune_eco_map(vehicle: Vehicle, problems: Sequence[CycleProblem], costs: Costs,
+                 progress: Callable[[int], None] | None = None
+                 ) -> tuple[EcoMapParams, EcoMapTable]:
+    """The map's hysteresis grid-searched on the (training) cycles, and the map."""
+    table = EcoMapTable(vehicle)
+    best, _ = grid_search(lambda **p: EcoMapController(vehicle, table, EcoMapParams(**p),
+                                                       costs),
+                          ECO_GRID, problems, costs, progress)
+    return EcoMapParams(**best), table
