@@ -412,3 +412,25 @@ def test_codegen_needs_only_model_onnx_and_the_manifest(model, tmp_path):
                 str(tmp_path / "c"))
     assert r.returncode == 2
     assert "manifest.json: weights_sha256 does not match the weights in model.onnx" in r.stderr
+
+
+def test_c_string_literals_hold_any_text(tmp_path):
+    """The preview JSON is embedded with real C string escaping: a backslash, a quote, a
+    newline or a non-ASCII character in a recorded_dir survives the round trip through the
+    compiler, and the JSON stays valid."""
+    import json
+
+    from ecogear.codegen.generate import c_string
+
+    texts = [json.dumps({"model": "recorded", "recorded_dir": 'C:\\logs\\"q"\n é'}),
+             'plain', '\\', '"', "\x01\x7f", "é0"]
+    src = tmp_path / "s.c"
+    src.write_text("#include <stdio.h>\nint main(void)\n{\n" + "".join(
+        f'    fputs("{c_string(t)}", stdout);\n    fputc(0, stdout);\n' for t in texts)
+        + "    return 0;\n}\n")
+    exe = tmp_path / "s"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", str(src), "-o", str(exe)],
+                   check=True)
+    out = subprocess.run([str(exe)], capture_output=True, check=True).stdout
+    assert out.split(b"\0")[:-1] == [t.encode() for t in texts]
+    assert json.loads(out.split(b"\0")[0].decode())["recorded_dir"] == 'C:\\logs\\"q"\n é'

@@ -187,3 +187,40 @@ def test_float_dp_on_the_cortex_m7_decides_as_python_except_exact_ties(dp_builds
             margin = first_gear_margin(table.energy_j, table.allowed, gear, costs, 1)
             assert margin <= 1e-15, (margin, row)
     print(f"float DP on the Cortex-M7: {differ} of {len(ref)} first gears differ, all ties")
+
+
+def test_dp_identity_is_the_physics_not_the_prefix_nor_the_map_name(tmp_path):
+    """PREFIX_model_hash of a DP routine: the prefix, the training and the window cycles do
+    not change it; a user map's contents do, its file name does not."""
+    import dataclasses
+
+    from ecogear.motor import generate_map
+
+    base = load_config()
+    same = [dataclasses.replace(base, codegen=dataclasses.replace(base.codegen, prefix="foo")),
+            dataclasses.replace(base, training=dataclasses.replace(base.training, epochs=7))]
+    assert {c.physics_digest() for c in same} == {base.physics_digest()}
+    assert dataclasses.replace(base, problem=dataclasses.replace(
+        base.problem, shift_cost_j=900.0)).physics_digest() != base.physics_digest()
+    m = generate_map(base.motor)
+    rows = "".join(f"{t},{w * 30 / np.pi},{p}\n"
+                   for t, w, p in zip(m.torque_nm, m.speed_rad_s, m.power_w, strict=True))
+    for name in ("a.csv", "b.csv"):
+        (tmp_path / name).write_text("torque_nm,speed_rpm,power_w\n" + rows)
+    cfgs = []
+    for name in ("a.csv", "b.csv"):
+        (tmp_path / f"{name}.toml").write_text(f"[motor]\nmap_csv = \"{name}\"\n")
+        cfgs.append(load_config(str(tmp_path / f"{name}.toml")))
+    assert cfgs[0].physics_digest() == cfgs[1].physics_digest()
+    (tmp_path / "b.csv").write_text("torque_nm,speed_rpm,power_w\n" + rows + "0,100,999\n")
+    assert load_config(str(tmp_path / "b.csv.toml")).physics_digest() != \
+        cfgs[0].physics_digest()
+
+
+@pytest.mark.slow
+def test_a_renamed_dp_library_belongs_to_its_config(tmp_path):
+    """Generated with --prefix foo, the DP library still belongs to the default config."""
+    out = generate_dp(tmp_path / "foo", "host", "--prefix", "foo")
+    r = run_cli("ecogear-eval", "--cycle", "nedc", "--controller", "c", "--c-lib",
+                str(out / "build" / "libfoo_controller.so"), "--no-progress")
+    assert r.returncode == 0, r.stderr

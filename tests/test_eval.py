@@ -17,7 +17,7 @@ def test_eval_nedc_end_to_end(tmp_path):
     # built from the regulation's table: 11.0282 km (+0.16 % of the nominal 11.01)
     assert nedc["distance_km"] == pytest.approx(11.028194, abs=1e-6)
     ctrls = nedc["controllers"]
-    assert set(ctrls) == {"dp", "bonmin", "rule", "rule-tuned"}
+    assert set(ctrls) == {"dp", "bonmin", "rule", "rule-tuned", "eco-map"}
     for c in ctrls.values():
         assert set(c) >= {"energy_kwh", "objective_kwh", "shifts", "infeasible_steps",
                           "solve_ms"}
@@ -27,6 +27,10 @@ def test_eval_nedc_end_to_end(tmp_path):
         assert c["objective_kwh"] >= nedc["full_cycle_optimum_kwh"] - 1e-9
     assert abs(ctrls["bonmin"]["objective_kwh"] - ctrls["dp"]["objective_kwh"]) < 1e-6
     assert ctrls["dp"]["objective_kwh"] <= ctrls["rule"]["objective_kwh"]
+    assert ctrls["dp"]["objective_kwh"] <= ctrls["eco-map"]["objective_kwh"]
+    assert set(res["eco_map_params"]) == {"hold_s", "deadband", "persist"}
+    assert "saving_vs_eco_map_pct" in ctrls["dp"] and "saving vs eco-map %" in \
+        (tmp_path / "t.md").read_text()
     for c in ctrls.values():
         shift_j = c["objective_kwh"] - c["energy_kwh"]
         assert abs(shift_j * 3.6e6 - 1500.0 * c["shifts"]) < 1e-3

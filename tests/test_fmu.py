@@ -23,6 +23,7 @@ from .conftest import run_cli
 N = 8
 WINDOW = [f"speed_mps[{k}]" for k in range(1, N + 1)] + \
     [f"accel_mps2[{k}]" for k in range(1, N + 1)]
+GRADES = [f"grade[{k}]" for k in range(1, N + 1)]
 
 
 @pytest.fixture(scope="module")
@@ -34,9 +35,12 @@ def fmu_out(trained_model, tmp_path_factory):
     return out
 
 
-def _signals(problem: CycleProblem, gears: np.ndarray) -> np.ndarray:
-    """Input signals: the window of step t and the 1-based current gear at time t."""
+def _signals(problem: CycleProblem, gears: np.ndarray,
+             grade: np.ndarray | None = None) -> np.ndarray:
+    """Input signals: the window of step t, its grades (T, N; default none, the FMU's 0)
+    and the 1-based current gear at time t."""
     dtype = [("time", np.float64)] + [(n, np.float64) for n in WINDOW] + \
+        ([(n, np.float64) for n in GRADES] if grade is not None else []) + \
         [("current_gear", np.int32)]
     sig = np.zeros(problem.num_steps, dtype=dtype)
     for t in range(problem.num_steps):
@@ -45,6 +49,8 @@ def _signals(problem: CycleProblem, gears: np.ndarray) -> np.ndarray:
         for k in range(N):
             sig[WINDOW[k]][t] = np.float32(w.speed_mps[k])
             sig[WINDOW[N + k]][t] = np.float32(w.accel_mps2[k])
+            if grade is not None:
+                sig[GRADES[k]][t] = grade[t, k]
         sig["current_gear"][t] = gears[t]
     return sig
 
@@ -80,7 +86,10 @@ def test_fmu_validates_and_names_its_variables(fmu_out):
     assert validate_fmu(str(fmu)) == []
     md = read_model_description(str(fmu))
     names = [v.name for v in md.modelVariables]
-    assert names == WINDOW + ["current_gear", "next_gear", "status"]
+    assert names == WINDOW + GRADES + ["current_gear", "next_gear", "status"]
+    # no direct feedthrough: the outputs depend on no input at the same instant
+    assert [o.variable.name for o in md.outputs] == ["next_gear", "status"]
+    assert all(o.dependencies == [] for o in md.outputs)
     kinds = {v.name: (v.type, v.causality) for v in md.modelVariables}
     assert kinds["current_gear"] == ("Integer", "input")
     assert kinds["next_gear"] == kinds["status"] == ("Integer", "output")
@@ -125,7 +134,31 @@ def test_fmu_bad_inputs_give_the_c_status(fmu_out):
     for t in (100, 200):
         assert res["status"][t + 1] == -1
         assert res["next_gear"][t + 1] == res["next_gear"][t]
-    assert len(res) == p.num_steps + 1 and res["status"][-1] >= 0
+    # and on every other step it decides as the library: the simulation ran on
+    lib = CLib(fmu_out / "build" / "libecogear_controller.so")
+    assert len(res) == p.num_steps + 1
+    for t in set(range(p.num_steps)) - {50, 100, 200}:
+        w = p.window(t)
+        st, g = lib.step(w.speed_mps, w.accel_mps2, 1)
+        assert (res["status"][t + 1], res["next_gear"][t + 1]) == (st, g + 1), t
+
+
+def test_a_flat_road_fmu_reads_the_grade(fmu_out):
+    """A flat-road network's FMU still takes grade[1..N]: its shield reads grade[1]. On NEDC
+    climbing 20 % it decides as the library's PREFIX_step_graded on that grade, which is
+    not what it decides on a flat road."""
+    p = CycleProblem(load_cycle("nedc"), Vehicle(load_config()), N)
+    gears = 1 + np.arange(p.num_steps) % 2
+    grade = np.full((p.num_steps, N), 0.2, np.float32)
+    res = _simulate(fmu_out / "ecogear.fmu", _signals(p, gears, grade))
+    lib = CLib(fmu_out / "build" / "libecogear_controller.so")
+    flat_differs = 0
+    for t in range(p.num_steps):
+        w = p.window(t)
+        st, g = lib.step(w.speed_mps, w.accel_mps2, int(gears[t]) - 1, grade[t])
+        assert (res["status"][t + 1], res["next_gear"][t + 1]) == (st, g + 1), t
+        flat_differs += (st, g) != lib.step(w.speed_mps, w.accel_mps2, int(gears[t]) - 1)
+    assert flat_differs > 0
 
 
 def test_dp_fmu_with_grade_inputs_reproduces_the_c(tmp_path):
@@ -139,22 +172,14 @@ def test_dp_fmu_with_grade_inputs_reproduces_the_c(tmp_path):
     assert validate_fmu(str(fmu)) == []
     lib = CLib(out / "build" / "libecogear_controller.so")
     p = CycleProblem(load_cycle("nedc"), Vehicle(load_config()), N)
-    grade = np.linspace(-0.08, 0.08, N, dtype=np.float32)
+    ramp = np.linspace(-0.08, 0.08, N, dtype=np.float32)
+    grade = ramp[(np.arange(N) + np.arange(p.num_steps)[:, None]) % N]
     bad = 0
     for phase in (0, 1):
         gears = 1 + (np.arange(p.num_steps) + phase) % 2
-        sig = _signals(p, gears)
-        full = np.zeros(len(sig), dtype=sig.dtype.descr[:-1]
-                        + [(f"grade[{k}]", np.float64) for k in range(1, N + 1)]
-                        + [("current_gear", np.int32)])
-        for name in sig.dtype.names:
-            full[name] = sig[name]
-        for k in range(N):
-            full[f"grade[{k + 1}]"] = grade[(k + np.arange(len(sig))) % N]
-        res = _simulate(fmu, full)
+        res = _simulate(fmu, _signals(p, gears, grade))
         for t in range(p.num_steps):
             w = p.window(t)
-            g_t = np.array([full[f"grade[{k + 1}]"][t] for k in range(N)], np.float32)
-            st, g = lib.step(w.speed_mps, w.accel_mps2, int(gears[t]) - 1, g_t)
+            st, g = lib.step(w.speed_mps, w.accel_mps2, int(gears[t]) - 1, grade[t])
             bad += int(res["next_gear"][t + 1] != g + 1 or res["status"][t + 1] != st)
     assert bad == 0

@@ -18,7 +18,7 @@ W1 = RNG.standard_normal((N * G, H)).astype(np.float32) * 0.3
 B1 = RNG.standard_normal(N * G).astype(np.float32)
 
 
-def _model(nodes, extra_inits=(), outputs=("logits", "b"), k=10.0):
+def _model(nodes, extra_inits=(), outputs=("logits", "b"), k=10.0, opset=17):
     inits = [numpy_helper.from_array(W0, "W0"), numpy_helper.from_array(B0, "B0"),
              numpy_helper.from_array(W1, "W1"), numpy_helper.from_array(B1, "B1"),
              numpy_helper.from_array(np.array([-1, N, G], np.int64), "shape"),
@@ -27,7 +27,7 @@ def _model(nodes, extra_inits=(), outputs=("logits", "b"), k=10.0):
     graph = helper.make_graph(
         nodes, "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["batch", IN])],
         outs, initializer=inits)
-    m = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    m = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)])
     m.ir_version = 8
     return m
 
@@ -83,6 +83,17 @@ def test_softmax_on_another_axis_is_refused():
     msg = _refused(_model(_chain(
         soft=helper.make_node("Softmax", ["kz"], ["b"], axis=1, name="soft"))))
     assert "Softmax node soft: axis 1: only the last axis" in msg
+
+
+def test_softmax_default_axis_follows_the_opset():
+    """Without an axis attribute Softmax is the last axis from opset 13 and axis 1 (over the
+    flattened N*G) before it: the first is read, the second refused."""
+    bare = helper.make_node("Softmax", ["kz"], ["b"], name="soft")
+    assert read_graph(_model(_chain(soft=bare), opset=13), "m.onnx").num_gears == G
+    msg = _refused(_model(_chain(soft=bare), opset=11))
+    assert "Softmax node soft: axis 1: only the last axis" in msg
+    explicit = helper.make_node("Softmax", ["kz"], ["b"], axis=2, name="soft")
+    assert read_graph(_model(_chain(soft=explicit), opset=11), "m.onnx").num_gears == G
 
 
 def test_mul_must_be_a_scalar_before_softmax():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -39,15 +38,21 @@ def _run(prog: str, body: Callable[[], int | None]) -> int:
         return 2
 
 
+DEFAULT_CONTROLLERS = ("dp", "bonmin", "rule", "rule-tuned", "eco-map")
+
+
 def eval_main(argv: Sequence[str] | None = None) -> int:
     from .controllers import KNOWN
+    from .cycles import BUNDLED
 
     p = _parser("ecogear-eval", "Run controllers in closed loop over driving cycles.")
-    p.add_argument("--cycle", action="append", metavar="NAME|CSV",
-                   help="bundled cycle (nedc, wltc3b, udds) or CSV path; repeatable "
-                        "(default: nedc)")
+    p.add_argument("--cycle", action="append", metavar="NAME|FILE",
+                   help="bundled cycle or route (" + ", ".join(BUNDLED) + "), a time-trace "
+                        "CSV or a route along distance (VECTO .vdri or CSV with <s>,<v>): "
+                        "the config's driver model drives a route; repeatable (default: "
+                        "training.validation_cycle, nedc for the car)")
     p.add_argument("--controller", action="append", choices=KNOWN,
-                   help="repeatable (default: dp, bonmin, rule, rule-tuned)")
+                   help="repeatable (default: " + ", ".join(DEFAULT_CONTROLLERS) + ")")
     p.add_argument("--model", metavar="DIR", help="trained model folder (for --controller nn)")
     p.add_argument("--c-lib", metavar="PATH", help="host shared library (for --controller c)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -68,7 +73,8 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
             raise EcogearError(f"--plot: {args.plot} exists and is not a folder")
         res = evaluate(
-            cfg, args.cycle or ["nedc"], args.controller or ["dp", "bonmin", "rule", "rule-tuned"],
+            cfg, args.cycle or [cfg.training.validation_cycle],
+            args.controller or list(DEFAULT_CONTROLLERS),
             model_dir=args.model, c_lib=args.c_lib,
             plot_dir=Path(args.plot) if args.plot else None,
             show_progress=not args.no_progress, preview_model=args.preview,
@@ -260,118 +266,3 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     return _run("ecogear-bench", body)
-
-
-STUDY_PREVIEWS = ("hold", "decay", "planner")  # trained by the main job besides perfect
-PREVIEW_FIGURE = "udds_preview.png"  # the planner's windows over UDDS, shown in README
-
-
-def _preview_study(base: list[str], config: str | None, preset: str, out: Path) -> int:
-    """Trains a model for each of STUDY_PREVIEWS, generates and builds the host C of the
-    decay model (its routine predicts the window itself), and runs the study."""
-    from .atomic import write_json, write_text
-    from .cycles import load_cycle
-    from .preview import preview_from
-    from .problem import CycleProblem
-    from .report import plot_preview
-    from .study import format_study, preview_study
-    from .vehicle import Vehicle
-
-    models = {"perfect": str(out / "model")}
-    for preview in STUDY_PREVIEWS:
-        models[preview] = str(out / f"model_{preview}")
-        print(f"== train for the {preview} preview", flush=True)
-        if train_main(base + ["--out", models[preview], "--preview", preview]):
-            return 2
-    c_dir = out / "c_host_decay"
-    print("== generate+build host for the decay model", flush=True)
-    if codegen_main(["--model", models["decay"], "--target", "host", "--out", str(c_dir),
-                     "--build"]):
-        return 2
-    cfg = load_config(config, preset)
-    cycles = ["nedc", "wltc3b", "udds"]
-    study = preview_study(cfg, models, cycles,
-                          c_libs={"decay": str(c_dir / "build/libecogear_controller.so")})
-    write_json(out / "previews.json", study)
-    write_text(out / "previews.md", format_study(study))
-    print(format_study(study))
-    # The predicted windows of the planner over UDDS, for README.
-    vehicle = Vehicle(cfg)
-    udds = CycleProblem(load_cycle("udds", cfg.problem.dt_s), vehicle, cfg.problem.horizon,
-                        preview_from(cfg, vehicle.top_speed_mps, "planner"))
-    plot_preview(out / "plots_planner", udds)
-    return 0
-
-
-def demo_main(argv: Sequence[str] | None = None) -> int:
-    """The main job: everything that exists, end to end on the default configuration."""
-    p = _parser("ecogear-demo", "Run the whole pipeline and write a report.")
-    p.add_argument("--out", metavar="DIR", default="results", help="output folder")
-    p.add_argument("--readme", metavar="PATH",
-                   help="splice the results table into this README between its markers")
-    args = p.parse_args(argv)
-
-    def body() -> int:
-        import subprocess
-
-        from .report import splice_readme
-
-        out = Path(args.out)
-        base = ["--preset", args.preset] + (["--config", args.config] if args.config else [])
-        model = out / "model"
-        steps = [
-            ("train", lambda: train_main(base + ["--out", str(model)])),
-            ("generate+build host", lambda: codegen_main(
-                ["--model", str(model), "--target", "host", "--out", str(out / "c_host"),
-                 "--build"])),
-            ("generate+build arm", lambda: codegen_main(
-                ["--model", str(model), "--target", "arm", "--out", str(out / "c_arm"),
-                 "--build"])),
-        ]
-        for name, step in steps:
-            print(f"== {name}", flush=True)
-            if step():
-                return 2
-        for name, cmd in [
-            ("host self-test", [str(out / "c_host/build/ecogear_selftest")]),
-            ("ARM self-test (qemu-arm -cpu cortex-a15)",
-             ["qemu-arm", "-cpu", "cortex-a15", str(out / "c_arm/build/ecogear_selftest")]),
-        ]:
-            print(f"== {name}", flush=True)
-            r = subprocess.run(cmd, capture_output=True, text=True)
-            print(r.stdout.strip().splitlines()[-1] if r.stdout.strip() else r.stderr)
-            if r.returncode:
-                raise EcogearError(f"{name} failed: {' '.join(cmd)}")
-        print("== closed-loop evaluation", flush=True)
-        rc = eval_main(base + ["--cycle", "nedc", "--cycle", "wltc3b", "--cycle", "udds",
-                               "--controller", "dp", "--controller", "bonmin",
-                               "--controller", "rule", "--controller", "rule-tuned",
-                               "--controller", "nn", "--controller", "c",
-                               "--model", str(model),
-                               "--c-lib", str(out / "c_host/build/libecogear_controller.so"),
-                               "--json", str(out / "eval.json"),
-                               "--markdown", str(out / "eval.md"),
-                               "--plot", str(out / "plots")])
-        if rc:
-            return rc
-        print("== benchmark", flush=True)
-        rc = bench_main(["--model", str(model), "--work", str(out),
-                         "--json", str(out / "bench.json"), "--markdown", str(out / "bench.md")])
-        if rc:
-            return rc
-        print("== preview study", flush=True)
-        rc = _preview_study(base, args.config, args.preset, out)
-        if rc:
-            return rc
-        if args.readme:
-            readme = Path(args.readme)
-            splice_readme(readme, (out / "eval.md").read_text(encoding="utf-8"))
-            splice_readme(readme, (out / "bench.md").read_text(encoding="utf-8"), "bench")
-            splice_readme(readme, (out / "previews.md").read_text(encoding="utf-8"),
-                          "previews")
-            figure = readme.parent / "docs" / PREVIEW_FIGURE
-            figure.parent.mkdir(exist_ok=True)
-            shutil.copyfile(out / "plots_planner" / PREVIEW_FIGURE, figure)
-        return 0
-
-    return _run("ecogear-demo", body)

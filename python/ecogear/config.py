@@ -215,6 +215,23 @@ class Config:
         d.pop("base_dir")
         return d
 
+    def physics_digest(self) -> str:
+        """SHA-256 of what a generated DP routine's decisions depend on: the vehicle, the
+        motor (a user map by its contents, not its name), the problem, the preview and the
+        input guard; not the symbol prefix, the training or the window cycles. What
+        PREFIX_model_hash returns for a DP routine ("dp:" and this), so a library is checked
+        against a config without the code generator."""
+        d = self.to_dict()
+        motor = d["motor"]
+        if self.motor.map_csv:
+            for name in LOSS_MODEL_FIELDS:
+                motor.pop(name)
+            motor["map_csv"] = hashlib.sha256(
+                (Path(self.base_dir) / self.motor.map_csv).read_bytes()).hexdigest()
+        keep = {k: d[k] for k in ("vehicle", "motor", "problem", "preview")}
+        keep["max_accel_mps2"] = self.codegen.max_accel_mps2
+        return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()
+
     def digest(self) -> str:
         """SHA-256 of the canonical JSON of every field that matters (base_dir excluded; the
         loss-model fields too when a user map replaces the loss model)."""
@@ -269,7 +286,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # 600 kW peak.
     "truck4": {
         "vehicle": {**_TRUCK_VEHICLE, "transmission_efficiency": 0.97,
-                    "gear_ratios": [2.12, 1.65, 1.285, 1.0], "final_drive": 16.5},
+                    "gear_ratios": [2.13, 1.65, 1.285, 1.0], "final_drive": 16.5},
         "motor": {"peak_torque_nm": 1400.0, "peak_power_w": 600_000.0,
                   "max_speed_rpm": 10_000.0, **per_unit_losses(1400.0, 600_000.0)},
         "problem": {"shift_cost_j": 15_000.0},

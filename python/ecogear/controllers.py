@@ -55,7 +55,7 @@ class Context:
     c_lib: str | None = None
     progress: Callable[[str, int], Callable[[int], None]] | None = None
     tuned_rule: RuleParams | None = None
-    tuned_eco_map: tuple[EcoMapParams, EcoMapTable] | None = None
+    tuned_eco_map: EcoMapParams | None = None
     preview: Preview | None = None  # what every controller of the run is fed
 
 
@@ -77,12 +77,12 @@ def build_controller(name: str, ctx: Context):
                                            tick)
         return RuleController(ctx.vehicle, ctx.tuned_rule, "rule-tuned")
     if name == "eco-map":
+        table = EcoMapTable(ctx.vehicle)
         if ctx.tuned_eco_map is None:
             tick = ctx.progress("tuning eco-map", grid_size(ECO_GRID)) if ctx.progress else None
-            ctx.tuned_eco_map = tune_eco_map(ctx.vehicle, ctx.training_problems(), ctx.costs,
-                                             tick)
-        params, table = ctx.tuned_eco_map
-        return EcoMapController(ctx.vehicle, table, params, ctx.costs)
+            ctx.tuned_eco_map = tune_eco_map(ctx.vehicle, table, ctx.training_problems(),
+                                             ctx.costs, tick)
+        return EcoMapController(ctx.vehicle, table, ctx.tuned_eco_map, ctx.costs)
     def no_dwell(what: str) -> None:
         if ctx.costs.dwell_steps > 1:
             raise EcogearError(f"--controller {name}: problem.min_dwell_s = "
@@ -110,14 +110,12 @@ def build_controller(name: str, ctx: Context):
                                f"{lib.num_gears} gears, the config has "
                                f"{cfg.problem.horizon} and {ctx.vehicle.num_gears}")
         if lib.is_dp:
-            from .codegen.dp import dp_hash
-
             if ctx.model_dir is not None:
                 raise EcogearError(f"{lib.path}: the generated DP MPC needs no --model")
-            if lib.model_hash != dp_hash(cfg):
+            if lib.model_hash != "dp:" + cfg.physics_digest():
                 raise EcogearError(f"{lib.path}: generated from another config (sha256 "
                                    f"{lib.model_hash[3:15]}) than this run's "
-                                   f"({cfg.digest()[:12]})")
+                                   f"({cfg.physics_digest()[:12]})")
             return ctrl
         no_dwell("the C generated from a network")
         if ctx.model_dir is not None:

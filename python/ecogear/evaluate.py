@@ -16,6 +16,7 @@ from .preview import preview_from
 from .problem import CycleProblem, costs_from
 from .report import plot_cycle, plot_preview
 from .sim import SimResult, simulate
+from .solvers.ecomap import EcoMapParams
 from .solvers.rules import RuleParams
 from .vehicle import Vehicle
 
@@ -42,10 +43,12 @@ def evaluate(
     show_progress: bool = True,
     preview_model: str | None = None,
     tuned_rule: RuleParams | None = None,
+    tuned_eco_map: EcoMapParams | None = None,
 ) -> dict[str, Any]:
     """Every controller on every cycle, all fed the same preview (the config's, or
-    `preview_model`); energy is booked on the true trace. `tuned_rule`: rule-tuned's
-    parameters from an earlier run (else grid-searched on the training cycles)."""
+    `preview_model`); energy is booked on the true trace. `tuned_rule`, `tuned_eco_map`:
+    rule-tuned's and eco-map's parameters from an earlier run (else grid-searched on the
+    training cycles)."""
     vehicle = Vehicle(cfg)
     costs = costs_from(cfg)
     n = cfg.problem.horizon
@@ -58,7 +61,7 @@ def evaluate(
         training_problems=lambda: [CycleProblem(load_cycle(cfg.cycle_path(c), dt, vehicle),
                                                 vehicle, n) for c in cfg.training.cycles],
         model_dir=model_dir, c_lib=c_lib, progress=_bar if show_progress else None,
-        preview=preview, tuned_rule=tuned_rule,
+        preview=preview, tuned_rule=tuned_rule, tuned_eco_map=tuned_eco_map,
     )
     built = [build_controller(name, ctx) for name in controllers]
     out: dict[str, Any] = {"preview": preview.describe(), "cycles": {}}
@@ -82,7 +85,7 @@ def evaluate(
     if ctx.tuned_rule is not None:
         out["rule_tuned_params"] = vars(ctx.tuned_rule)
     if ctx.tuned_eco_map is not None:
-        out["eco_map_params"] = vars(ctx.tuned_eco_map[0])
+        out["eco_map_params"] = vars(ctx.tuned_eco_map)
     return out
 
 

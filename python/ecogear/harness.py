@@ -14,6 +14,7 @@ from .preview import Preview
 from .problem import Window
 
 STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", -1: "ERR_ARG"}
+HELD = 1
 
 
 class CLib:
@@ -160,4 +161,6 @@ class CController:
             st, g = self.lib.step(window.speed_mps, window.accel_mps2, gear, window.grade)
         if st < 0:
             raise EcogearError(f"{self.lib.path}: step returned {STATUS.get(st, st)}")
+        if st == HELD:  # an input out of range: the current gear is kept, by every entry point
+            return gear
         return g

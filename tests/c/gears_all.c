@@ -1,7 +1,8 @@
 /* Reads windows from stdin, one record per line: current gear, then N speeds and N
- * accelerations as float32 hex bit patterns; prints "status gear" per record. Built for the
- * host and for ARM, so the two outputs can be compared, and run under qemu with an exec log
- * to count the instructions of every call. */
+ * accelerations (and, built with -DGEARS_GRADED for a grade model, N grades) as float32 hex
+ * bit patterns; prints "status gear" per record. Built for the host and for a cross target,
+ * so the two outputs can be compared, and run under qemu with an exec log to count the
+ * instructions of every call. */
 #include <stdint.h>
 #include <stdio.h>
 #include <string.h>
@@ -14,6 +15,9 @@
 int main(void)
 {
     float speed[N], accel[N];
+#ifdef GEARS_GRADED
+    float grade[N];
+#endif
     int gear;
     while (scanf("%d", &gear) == 1) {
         int32_t next = -1;
@@ -21,7 +25,14 @@ int main(void)
         if (!read_floats(speed, N) || !read_floats(accel, N)) {
             return 2;
         }
+#ifdef GEARS_GRADED
+        if (!read_floats(grade, N)) {
+            return 2;
+        }
+        st = ecogear_step_graded(speed, accel, grade, (int32_t)gear, &next);
+#else
         st = ecogear_step(speed, accel, (int32_t)gear, &next);
+#endif
         printf("%d %d\n", (int)st, (int)next);
     }
     return 0;

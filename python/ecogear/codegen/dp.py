@@ -38,8 +38,8 @@ TOL_OBJECTIVE_FLOAT = 1e-4
 
 
 def dp_hash(cfg: Config) -> str:
-    """What PREFIX_model_hash returns for a DP routine: "dp:" and the config's digest."""
-    return "dp:" + cfg.digest()
+    """What PREFIX_model_hash returns for a DP routine: "dp:" and the config's physics."""
+    return "dp:" + cfg.physics_digest()
 
 
 def first_gear_margin(energy: np.ndarray, allowed: np.ndarray, gear: int, costs: Costs,

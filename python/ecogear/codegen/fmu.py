@@ -27,7 +27,6 @@ def fmu_context(ctx: dict) -> dict:
     """The FMU's variables (value references in ModelVariables order, Reals first), GUID
     and source files, for fmu.c.j2 and modelDescription.xml.j2."""
     n = ctx["N"]
-    grade = ctx["controller"] == "dp" or ctx["use_grade"]
     reals = []
     if ctx["measured"]:
         reals += [("speed_now_mps", "speed now, m/s"),
@@ -37,9 +36,9 @@ def fmu_context(ctx: dict) -> dict:
                   for k in range(1, n + 1)]
         reals += [(f"accel_mps2[{k}]", f"preview: acceleration over step {k}, m/s2")
                   for k in range(1, n + 1)]
-    if grade:
-        reals += [(f"grade[{k}]", f"road grade of step {k}, rise over run")
-                  for k in range(1, n + 1)]
+    # every FMU takes the grade (default 0): the shield reads grade[1] on every model
+    reals += [(f"grade[{k}]", f"road grade of step {k}, rise over run (the shield reads "
+               "step 1's on every model)") for k in range(1, n + 1)]
     variables = [_var(name, i + 1, "Real", "input", "0.0", desc)
                  for i, (name, desc) in enumerate(reals)]
     r = len(variables)
@@ -55,7 +54,7 @@ def fmu_context(ctx: dict) -> dict:
     sources = [f"{p}_fmu.c", f"{p}_controller.c"]
     if ctx["controller"] == "nn":
         sources.append(f"{p}_weights.c")
-    return {"fmu_vars": variables, "fmu_reals": variables[:r], "fmu_grade": grade,
+    return {"fmu_vars": variables, "fmu_reals": variables[:r],
             "fmu_guid": "{" + str(uuid.uuid5(uuid.NAMESPACE_OID, ctx["weights_hash"] + p)) + "}",
             "fmu_sources": sources}
 

@@ -72,6 +72,21 @@ def lits(a: np.ndarray, per_line: int = 8, indent: str = "    ") -> str:
                      for i in range(0, len(flat), per_line))
 
 
+def c_string(text: str) -> str:
+    """The body of a C string literal holding `text` exactly: backslashes and quotes
+    escaped, anything outside printable ASCII as an octal escape (so a path with a
+    backslash, a quote or a newline in it stays one valid literal)."""
+    out = []
+    for ch in text:
+        if ch in '\\"':
+            out.append("\\" + ch)
+        elif " " <= ch <= "~":
+            out.append(ch)
+        else:
+            out.extend(f"\\{b:03o}" for b in ch.encode("utf-8"))
+    return "".join(out)
+
+
 def dlit(x: float) -> str:
     return repr(float(x))
 
@@ -154,7 +169,7 @@ def physics_context(cfg: Config, vehicle: Vehicle, preview_desc: dict, n: int, g
                                        preview.model]}
     return {
         "preview": preview_desc, "measured": preview.measured, **measured,
-        "preview_json": json.dumps(preview_desc, sort_keys=True).replace('"', '\\"'),
+        "preview_json": c_string(json.dumps(preview_desc, sort_keys=True)),
         "version": __version__, "weights_hash": weights_hash,
         "config_hash": config_hash, "command": command,
         "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,

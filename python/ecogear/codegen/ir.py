@@ -166,7 +166,10 @@ def read_graph(model: onnx.ModelProto, where: str) -> GraphIR:
     soft = g.next_node(mul.output[0])
     g.expect(soft, ("Softmax",), "Mul")
     assert soft is not None
-    axis = _attrs(soft).get("axis", -1)
+    # Softmax's default axis is -1 from opset 13; before it, 1 (over the flattened N*G)
+    opset = max((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")),
+                default=0)
+    axis = _attrs(soft).get("axis", -1 if opset >= 13 else 1)
     if axis not in (-1, 2):
         g.fail(f"{_node_name(soft)}: axis {axis}: only the last axis (the gears) is supported")
     if g.next_node(soft.output[0], allow_end=True) is not None:

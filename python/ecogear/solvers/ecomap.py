@@ -89,9 +89,9 @@ class EcoMapController:
             self._asked, self._count = -1, 0
             return best
         p = self.params
-        saving = power[gear] - power[best]
-        wants = best != gear and saving > self.threshold_w and \
-            saving > p.deadband * abs(power[gear])
+        saving = power[gear] - power[best]  # inf: the map's cell has the gear out of reach
+        wants = best != gear and saving > self.threshold_w and (
+            np.isinf(saving) or saving > p.deadband * abs(power[gear]))
         if not wants:
             self._asked, self._count = -1, 0
             return gear
@@ -103,12 +103,10 @@ class EcoMapController:
         return gear
 
 
-def tune_eco_map(vehicle: Vehicle, problems: Sequence[CycleProblem], costs: Costs,
-                 progress: Callable[[int], None] | None = None
-                 ) -> tuple[EcoMapParams, EcoMapTable]:
-    """The map's hysteresis grid-searched on the (training) cycles, and the map."""
-    table = EcoMapTable(vehicle)
+def tune_eco_map(vehicle: Vehicle, table: EcoMapTable, problems: Sequence[CycleProblem],
+                 costs: Costs, progress: Callable[[int], None] | None = None) -> EcoMapParams:
+    """The map's hysteresis grid-searched on the (training) cycles."""
     best, _ = grid_search(lambda **p: EcoMapController(vehicle, table, EcoMapParams(**p),
                                                        costs),
                           ECO_GRID, problems, costs, progress)
-    return EcoMapParams(**best), table
+    return EcoMapParams(**best)
