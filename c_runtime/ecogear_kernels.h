@@ -635,7 +635,10 @@ static inline bool ecogear_rt_inputs_ok(const float *speed, const float *accel, 
     const uint32x4_t neg0 = vdupq_n_u32(0x80000000u), abs_mask = vdupq_n_u32(0x7fffffffu);
     uint32x4_t m = vdupq_n_u32(0xffffffffu);
     uint32x2_t r;
-    for (; (k + 4) <= n; k += 4) {
+    /* the quads end at a bound computed once (GCC 12 with a known n >= 16 misreads a
+     * `k + 4 <= n` loop's exit as overflowing k and refuses the tail loop) */
+    const int32_t quads = n - (n % 4);
+    for (; k < quads; k += 4) {
         const uint32x4_t s = vreinterpretq_u32_f32(vld1q_f32(&speed[k]));
         const uint32x4_t c = vreinterpretq_u32_f32(vld1q_f32(&accel[k]));
         m = vandq_u32(m, vorrq_u32(vcleq_u32(s, vt), vceqq_u32(s, neg0)));

@@ -25,6 +25,53 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.slow)
 
 
+# Programs only the slow lane may start; and a test outside it may not train or build,
+# in process or in a CLI subprocess (run_cli installs the same guard in the child).
+SLOW_PROGRAMS = {"cmake", "qemu-arm", "qemu-aarch64", "qemu-system-arm", "valgrind"}
+_FAST: dict[str, str] = {}  # the running test's id, while it is a fast-lane test
+_CHILD_GUARD = (
+    "import sys\n"
+    "import ecogear.codegen.generate as _g\n"
+    "import ecogear.nn.train as _t\n"
+    "def _stop(*a, **k):\n"
+    "    sys.exit('{test} trains or builds: mark it @pytest.mark.slow')\n"
+    "_t.train = _stop\n"
+    "_g.build = _stop\n")
+
+
+@pytest.fixture(autouse=True)
+def _fast_lane_guard(request, monkeypatch):
+    """A test not marked slow fails if it trains, builds, or runs qemu or valgrind: the fast
+    lane stays fast by construction."""
+    if request.node.get_closest_marker("slow") is not None:
+        yield
+        return
+    import ecogear.codegen.generate as generate
+    import ecogear.nn.train as train
+
+    test = request.node.nodeid
+
+    def stop(*args, **kwargs):
+        pytest.fail(f"{test} trains or builds: mark it @pytest.mark.slow")
+
+    monkeypatch.setattr(train, "train", stop)
+    monkeypatch.setattr(generate, "build", stop)
+    for name in ("run", "Popen"):
+        real = getattr(subprocess, name)
+
+        def guarded(cmd, *args, _real=real, **kwargs):
+            argv = cmd if isinstance(cmd, list | tuple) else [cmd]
+            if argv and Path(str(argv[0])).name in SLOW_PROGRAMS:
+                pytest.fail(f"{test} runs {Path(str(argv[0])).name}: mark it "
+                            "@pytest.mark.slow")
+            return _real(cmd, *args, **kwargs)
+
+        monkeypatch.setattr(subprocess, name, guarded)
+    _FAST["test"] = test
+    yield
+    _FAST.clear()
+
+
 @pytest.fixture(scope="session")
 def cfg():
     return load_config()
@@ -60,6 +107,8 @@ def cli_argv(prog: str, *args: str) -> list[str]:
     way a user's does, with this checkout's package)."""
     code = f"import sys; from ecogear.cli import {prog.replace('ecogear-', '')}_main as m; " \
            "sys.exit(m(sys.argv[1:]))"
+    if _FAST:  # a fast-lane test: the child may not train or build either
+        code = _CHILD_GUARD.format(test=_FAST["test"]) + code
     return [sys.executable, "-c", code, *args]
 
 

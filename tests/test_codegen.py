@@ -343,6 +343,7 @@ def test_portable_scalar_path_passes_the_selftest(target, host, arm, tmp_path):
     assert r.returncode == 0 and "0 failures" in r.stdout, r.stdout
 
 
+@pytest.mark.slow
 def test_selftest_bound_scales_with_the_output_weights(tmp_path):
     """A 3-gear van whose output layer is scaled ×30 (logits of several hundred): a correct
     build must pass its self-test. A fixed 1e-5 bound cannot hold there, since float32

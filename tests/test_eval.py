@@ -5,6 +5,7 @@ import pytest
 from .conftest import run_cli
 
 
+@pytest.mark.slow
 def test_eval_nedc_end_to_end(tmp_path):
     out = tmp_path / "res.json"
     plots = tmp_path / "plots"

@@ -161,6 +161,7 @@ def test_a_flat_road_fmu_reads_the_grade(fmu_out):
     assert flat_differs > 0
 
 
+@pytest.mark.slow
 def test_dp_fmu_with_grade_inputs_reproduces_the_c(tmp_path):
     """The DP routine's FMU reads grade[1..N] too: on NEDC with a grade ramp in every window,
     from both gears, the same decisions as its library's PREFIX_step_graded."""

@@ -110,6 +110,7 @@ def test_speed_in_kmh_under_a_mps_header_is_caught(tmp_path):
                     "speed_kmh")
 
 
+@pytest.mark.slow
 def test_cycle_paths_in_a_config_are_relative_to_the_config_file(tmp_path):
     d = tmp_path / "project"
     d.mkdir()
@@ -135,6 +136,7 @@ def test_loss_model_fields_leave_the_hash_when_a_map_replaces_them(tmp_path):
     assert load_config(tmp_path / "c.toml").digest() != load_config().digest()
 
 
+@pytest.mark.slow
 def test_training_reports_the_fit_and_progress_off_a_terminal(tmp_path):
     out = tmp_path / "m"
     r = run_cli("ecogear-train", "--out", str(out), "--epochs", "25")  # progress on, no tty

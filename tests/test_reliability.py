@@ -53,6 +53,7 @@ def uninterrupted(tmp_path_factory):
     return json.loads((out / "manifest.json").read_text())["weights_sha256"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_training_resumes_to_the_same_weights(sig, uninterrupted, tmp_path):
     out = tmp_path / "m"
@@ -78,6 +79,7 @@ def test_interrupted_training_resumes_to_the_same_weights(sig, uninterrupted, tm
     assert not (out / "checkpoint.pt").exists()
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_missing_or_foreign_checkpoint(tmp_path):
     r = run_cli("ecogear-train", "--out", str(tmp_path / "m"), "--resume")
     assert r.returncode == 2 and "checkpoint.pt not found" in r.stderr
@@ -262,6 +264,7 @@ def test_instruction_count_barely_varies_over_every_window(host, target, windows
     assert hi <= 1.015 * lo
 
 
+@pytest.mark.slow
 def test_model_with_a_user_motor_map_carries_it(tmp_path):
     """The model folder keeps its own copy of the motor map, so codegen works from another
     folder and after the original CSV is gone."""

@@ -162,6 +162,7 @@ def test_bad_route_rows_are_refused_with_the_line(tmp_path, body, want):
     assert re.search(want, msg), msg
 
 
+@pytest.mark.slow
 def test_eval_drives_a_user_route_and_refuses_a_bad_one(tmp_path):
     """`ecogear-eval --cycle route.csv`: a route (a CSV whose header has <s>) is driven by
     the config's driver model; a bad row ends in one line naming the file and line."""

@@ -111,3 +111,31 @@ def test_dp_builds_and_passes_with_clang(target, dp_builds, tmp_path):
         [str(exe)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "0 failures" in r.stdout
+
+
+def test_a_fault_on_the_m7_board_exits_and_a_hang_is_reported(cortex_m7, tmp_path):
+    """The board's fault handler leaves through semihosting with a failure status at once
+    (no spinning until a timeout); a program that never ends is killed by the exec-log
+    reader's watchdog with a clear error."""
+    import time
+
+    from ecogear.bench.native import _trace
+    from ecogear.errors import EcogearError
+
+    from .conftest import target_cc
+
+    progs = {"fault": "int main(void)\n{\n    __asm__ volatile(\"udf #0\");\n    return 0;\n}\n",
+             "hang": "int main(void)\n{\n    for (;;) {\n    }\n}\n"}
+    exes = {}
+    for name, body in progs.items():
+        src = tmp_path / f"{name}.c"
+        src.write_text(body)
+        exes[name] = tmp_path / name
+        subprocess.run(target_cc("cortex-m7", cortex_m7) + [str(src), "-o", str(exes[name])],
+                       check=True)
+    t0 = time.monotonic()
+    r = _run("cortex-m7", exes["fault"])
+    assert r.returncode != 0 and time.monotonic() - t0 < 60
+    with pytest.raises(EcogearError, match=r"no exit after 3 s \(hung, killed\)"):
+        for _ in _trace(exes["hang"], [], "cortex-m7", timeout=3):
+            pass

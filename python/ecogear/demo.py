@@ -95,7 +95,11 @@ def _selftest(exe: Path, target: str) -> None:
     from .codegen.targets import TARGETS
 
     cmd = TARGETS[target].command(str(exe))
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    except subprocess.TimeoutExpired:
+        raise EcogearError(f"{target} self-test: no exit after 600 s: {' '.join(cmd)}") \
+            from None
     print(r.stdout.strip().splitlines()[-1] if r.stdout.strip() else r.stderr, flush=True)
     if r.returncode:
         raise EcogearError(f"{target} self-test failed: {' '.join(cmd)}")

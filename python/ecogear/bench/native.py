@@ -11,6 +11,7 @@ import os
 import re
 import subprocess
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,6 +30,9 @@ def _run(cmd: list[str], timeout: float = 600) -> subprocess.CompletedProcess:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except FileNotFoundError:
         raise EcogearError(f"{cmd[0]}: not installed (see README set-up)") from None
+    except subprocess.TimeoutExpired:
+        raise EcogearError(f"{' '.join(cmd)}: no exit after {timeout:g} s (hung, killed)") \
+            from None
     if r.returncode != 0:
         raise EcogearError(f"{' '.join(cmd)} failed ({r.returncode}): "
                            f"{(r.stderr or r.stdout).strip()[-300:]}")
@@ -55,10 +59,14 @@ def callgrind_per_call(bench_exe: Path, calls: tuple[int, int] = (1000, 2000)) -
     return (totals[1] - totals[0]) / (calls[1] - calls[0])
 
 
+EMULATOR_TIMEOUT_S = 900.0  # a program under qemu that runs longer has hung
+
+
 def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
-           stdin: Path | None = None) -> Iterator[bytes]:
+           stdin: Path | None = None, timeout: float = EMULATOR_TIMEOUT_S) -> Iterator[bytes]:
     """The lines of qemu's single-step exec log, one per executed guest instruction,
-    streamed through a FIFO so nothing large touches disk."""
+    streamed through a FIFO so nothing large touches disk. A program still running after
+    `timeout` seconds is killed and reported."""
     extra = ["-dfilter", dfilter] if dfilter else []
     with tempfile.TemporaryDirectory() as tmp, \
             (open(stdin, "rb") if stdin is not None
@@ -73,12 +81,28 @@ def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
                                     stderr=subprocess.PIPE)
         except FileNotFoundError:
             raise EcogearError(f"{emulator[0]}: not installed (see README set-up)") from None
-        with open(fifo, "rb") as f:
-            for line in f:
-                if line.startswith(b"Trace"):
-                    yield line
-        if proc.wait() != 0:
-            raise EcogearError(f"{emulator[0]} {exe} failed: {proc.stderr.read().decode()}")
+        fired = threading.Event()
+
+        def kill() -> None:
+            fired.set()
+            proc.kill()
+
+        watchdog = threading.Timer(timeout, kill)
+        watchdog.start()
+        try:
+            with open(fifo, "rb") as f:
+                for line in f:
+                    if line.startswith(b"Trace"):
+                        yield line
+            code = proc.wait()
+        finally:
+            watchdog.cancel()
+        if fired.is_set():
+            raise EcogearError(f"{emulator[0]} {exe}: no exit after {timeout:g} s (hung, "
+                               "killed)")
+        if code != 0:
+            raise EcogearError(f"{emulator[0]} {exe} failed ({code}): "
+                               f"{proc.stderr.read().decode().strip()[-300:]}")
 
 
 def qemu_per_call(bench_exe: Path, target: str = "arm",
