@@ -53,8 +53,10 @@ def test_bench_json_has_every_method(bench):
     for a in med:
         for b in med:
             assert ratios[a] / ratios[b] == pytest.approx(med[a] / med[b], rel=1e-12)
-    # a cold cache costs more than a warm one
-    assert host["cold_ns_per_call"]["median"] > host["ns_per_call"]["median"]
+    # the cold figures are there and ordered (a timing comparison between them would flake
+    # on a loaded machine: README reports their ratio from one run instead)
+    cold = host["cold_ns_per_call"]
+    assert 0 < cold["min"] <= cold["median"] <= cold["p99"] <= cold["max"]
 
 
 @pytest.mark.parametrize("key", CROSS_METHODS)

@@ -201,8 +201,14 @@ def test_regenerate_is_noop_and_prefix_changes_symbols(model, host, tmp_path):
     assert not (out / "ecogear_controller.c").exists()
     lib = CLib(out / "build" / "libgearbox_b_controller.so")
     a = CLib(host / "build" / "libecogear_controller.so")
-    z = np.zeros(8, np.float32)
-    assert lib.step(z, z, 0) == a.step(z, z, 0)
+    assert lib.model_hash == a.model_hash
+    # the renamed routine decides as the original on every window of UDDS from both gears
+    cfg = load_config()
+    p = CycleProblem(load_cycle("udds"), Vehicle(cfg), cfg.problem.horizon)
+    calls = [(w.speed_mps, w.accel_mps2, g) for w in map(p.window, range(p.num_steps))
+             for g in (0, 1)]
+    assert len(calls) == 2 * 1369
+    assert all(lib.step(s_, a_, g) == a.step(s_, a_, g) for s_, a_, g in calls)
 
 
 def test_unsupported_op_is_refused_naming_it(model, tmp_path):

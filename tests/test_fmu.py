@@ -184,3 +184,96 @@ def test_dp_fmu_with_grade_inputs_reproduces_the_c(tmp_path):
             st, g = lib.step(w.speed_mps, w.accel_mps2, int(gears[t]) - 1, grade[t])
             bad += int(res["next_gear"][t + 1] != g + 1 or res["status"][t + 1] != st)
     assert bad == 0
+
+
+def _master(fmu_path, problem: CycleProblem, measured: bool = False,
+            reset_after: int | None = None) -> np.ndarray:
+    """A co-simulation master in Python (fmpy's FMI 2.0 API) with ecogear's vehicle model
+    as the plant: at each communication point t it sets the window of step t (or the
+    measured signals) and the gear engaged, calls doStep(t, 1 s), and engages next_gear for
+    step t: the FMU's one step of latency, as ecogear-eval's simulator has it. With
+    reset_after, fmi2Reset at that step and the run starts over. Returns the gears."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu_path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="master")
+    fmu.instantiate()
+
+    def start() -> None:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+
+    start()
+    gears = np.empty(problem.num_steps, np.int64)
+    gear, t, reset = 0, 0, reset_after
+    while t < problem.num_steps:
+        if t == reset:
+            fmu.reset()
+            start()
+            gear, t, reset = 0, 0, None
+            continue
+        w = problem.window(t)
+        if measured:
+            fmu.setReal([vr["speed_now_mps"], vr["accel_last_mps2"]],
+                        [w.speed_now, w.accel_last])
+        else:
+            fmu.setReal([vr[n] for n in WINDOW], [float(np.float32(x)) for x in
+                                                  (*w.speed_mps, *w.accel_mps2)])
+        fmu.setInteger([vr["current_gear"]], [gear + 1])
+        fmu.doStep(currentCommunicationPoint=float(t), communicationStepSize=1.0)
+        gear = fmu.getInteger([vr["next_gear"]])[0] - 1
+        gears[t] = gear
+        t += 1
+    fmu.terminate()
+    fmu.freeInstance()
+    return gears
+
+
+def test_fmu_in_a_closed_loop_master_is_the_c_in_ecogear_eval(fmu_out):
+    """Wiring next_gear back to current_gear (no algebraic loop: no direct feedthrough), on
+    NEDC: the same gears, so the same energy and shifts, as the library in ecogear's own
+    closed loop; and after fmi2Reset midway the run starts over to the same result."""
+    from ecogear.harness import CController
+    from ecogear.problem import costs_from
+    from ecogear.sim import simulate
+
+    cfg = load_config()
+    p = CycleProblem(load_cycle("nedc"), Vehicle(cfg), N)
+    ref = simulate(p, CController(fmu_out / "build" / "libecogear_controller.so"),
+                   costs_from(cfg))
+    gears = _master(fmu_out / "ecogear.fmu", p, reset_after=600)
+    assert np.array_equal(gears, ref.gears)
+    idx = np.arange(p.num_steps)
+    assert float(p.table.energy_j[idx, gears].sum()) == ref.energy_j
+
+
+@pytest.mark.slow
+def test_measured_preview_fmu_predicts_its_own_window(decay_model, tmp_path):
+    """The decay model's FMU takes speed now and last acceleration only; in the closed-loop
+    master on NEDC it decides as the library predicting its own window
+    (PREFIX_step_measured, ecogear-eval's --controller c under that preview)."""
+    from ecogear.harness import CController
+    from ecogear.preview import preview_from
+    from ecogear.problem import costs_from
+    from ecogear.sim import simulate
+
+    out = tmp_path / "gen"
+    r = run_cli("ecogear-codegen", "--model", str(decay_model), "--target", "fmu", "--out",
+                str(out), "--build")
+    assert r.returncode == 0, r.stderr
+    fmu = out / "ecogear.fmu"
+    assert validate_fmu(str(fmu)) == []
+    names = [v.name for v in read_model_description(str(fmu)).modelVariables]
+    assert names[:2] == ["speed_now_mps", "accel_last_mps2"] and names[2:2 + N] == GRADES
+    cfg = load_config(str(decay_model.parent / "decay.toml"))
+    vehicle = Vehicle(cfg)
+    preview = preview_from(cfg, vehicle.top_speed_mps)
+    p = CycleProblem(load_cycle("nedc"), vehicle, N, preview)
+    ctrl = CController(out / "build" / "libecogear_controller.so", preview)
+    assert ctrl.measured
+    ref = simulate(p, ctrl, costs_from(cfg))
+    assert np.array_equal(_master(fmu, p, measured=True), ref.gears)

@@ -48,6 +48,15 @@ def findings(src: Path, files: list[str], config: str) -> list[tuple[str, str, s
                         "-q", f"-I{src}", f"-I{src / 'runtime'}", *CONFIGS[config], *files],
                        cwd=src, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
+    # every line cppcheck prints must be a MISRA finding (its source line and caret
+    # follow it): a misra-config finding, a cppcheck error or anything else fails here
+    lines = r.stderr.splitlines()
+    heads = [i for i, ln in enumerate(lines) if re.match(r"^[^ :\n][^:\n]*:\d+:\d+: ", ln)]
+    context = {j for i in heads for j in (i + 1, i + 2)}
+    unparsed = [ln for i, ln in enumerate(lines)
+                if ln.strip() and i not in context and not FINDING.match(ln)]
+    assert not unparsed, "cppcheck printed what is not a MISRA finding:\n" + \
+        "\n".join(unparsed[:10])
     return [(m["rule"], m["file"], m["line"]) for m in FINDING.finditer(r.stderr)]
 
 

@@ -19,7 +19,7 @@ from ecogear.nn.artifacts import load_model
 from ecogear.nn.closed_loop import MARGIN_GRID, first_logits_table
 from ecogear.nn.controller import NNController, shielded_argmax, with_margin
 from ecogear.preview import Preview, measured_signals, parse_recorded_csv, preview_from
-from ecogear.problem import CycleProblem
+from ecogear.problem import CycleProblem, costs_from
 from ecogear.sim import simulate
 from ecogear.solvers.rules import RuleController, RuleParams
 from ecogear.vehicle import Vehicle
@@ -265,12 +265,21 @@ def test_decay_model_records_its_preview_and_margin(decay_model):
 
 
 def test_tuned_margin_is_the_best_of_the_grid(trained_model):
-    """The tuner's choice is the grid point with the lowest recorded closed-loop gap."""
-    _, manifest = load_model(trained_model)
-    by = manifest["training"]["shift_margin_gap_pct"]
-    best = min(by.items(), key=lambda kv: (kv[1], float(kv[0])))
-    assert float(best[0]) == manifest["controller"]["shift_margin"]
-    assert len(by) == len(MARGIN_GRID)
+    """The tuning itself: re-scored in closed loop on the training cycles, independently of
+    what the manifest records, the tuned margin drives no worse than the smallest and the
+    largest margin of the grid."""
+    from ecogear.nn.closed_loop import ClosedLoopScore
+
+    net, manifest = load_model(trained_model)
+    tuned = manifest["controller"]["shift_margin"]
+    assert tuned in MARGIN_GRID and len(manifest["training"]["shift_margin_gap_pct"]) == \
+        len(MARGIN_GRID)
+    cfg = load_config()
+    vehicle = Vehicle(cfg)
+    problems = [CycleProblem(load_cycle(c), vehicle, 8) for c in cfg.training.cycles]
+    others = [m for m in (MARGIN_GRID[0], MARGIN_GRID[-1]) if m != tuned]
+    gaps = ClosedLoopScore(problems, costs_from(cfg)).gaps(net, [tuned, *others]).mean(axis=1)
+    assert all(gaps[0] <= g for g in gaps[1:]), dict(zip([tuned, *others], gaps, strict=True))
 
 
 # ------------------------------------------------------------- the C predictor and margin
@@ -298,18 +307,19 @@ def test_c_predictor_matches_python_on_every_window(decay_host):
     cfg = load_config()
     vehicle = Vehicle(cfg)
     pv = _preview("decay")
-    worst = 0.0
+    differ = total = 0
     for name in CAR_CYCLES:
         p = CycleProblem(load_cycle(name), vehicle, 8, pv)
         sp, ac, _ = p.windows_arrays()
         for t in range(p.num_steps):
             st, s, a = lib.predict(p.speed_now[t], p.accel_last[t])
             assert st == 0
-            d = max(np.abs(s - sp[t]).max() / max(1.0, np.abs(sp[t]).max()),
-                    np.abs(a - ac[t]).max() / max(1.0, np.abs(ac[t]).max()))
-            worst = max(worst, d)
-    print(f"C predictor vs Python over every window: worst relative difference {worst:.3g}")
-    assert worst <= 1e-6
+            # bit for bit: the same double operations, rounded to float32 on the way out
+            differ += int(not (np.array_equal(s, sp[t].astype(np.float32))
+                               and np.array_equal(a, ac[t].astype(np.float32))))
+            total += 1
+    print(f"C predictor vs Python: {differ} of {total} windows differ after float32 rounding")
+    assert total > 4000 and differ == 0
 
 
 def test_c_decides_as_python_in_closed_loop_from_measured_signals(decay_model, decay_host):

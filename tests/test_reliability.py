@@ -116,10 +116,42 @@ plausible = st.floats(min_value=-12.0, max_value=float(np.float32(TOP + 5)), wid
 preview = st.lists(st.one_of(floats32, plausible), min_size=8, max_size=8)
 
 
-@settings(max_examples=4000, deadline=None, suppress_health_check=list(HealthCheck))
+@pytest.fixture(scope="module")
+def reference(trained_model, host):
+    """What the routine must answer on a valid window: ONNX Runtime's first-pair logits with
+    the model's shift margin, restricted to the Python vehicle model's allowed gears."""
+    import onnxruntime as ort
+
+    from ecogear.nn.artifacts import read_manifest
+    from ecogear.nn.controller import shielded_argmax, with_margin
+
+    margin = read_manifest(trained_model)["controller"]["shift_margin"]
+    sess = ort.InferenceSession(str(trained_model / "model.onnx"),
+                                providers=["CPUExecutionProvider"])
+    vehicle = Vehicle(load_config())
+
+    def want(s: np.ndarray, a: np.ndarray, gear: int) -> tuple[int, int] | None:
+        """(status, gear), or None on a near-tie (top-2 within 1e-5)."""
+        x = np.concatenate([s, a, np.eye(2, dtype=np.float32)[gear]])[None]
+        z = with_margin(sess.run(["logits"], {"x": x})[0][0, 0], gear, margin)
+        top = np.sort(z)
+        if top[-1] - top[-2] < 1e-5:
+            return None
+        allowed = vehicle.step_table(s[:1].astype(np.float64), a[:1].astype(np.float64)
+                                     ).allowed[0]
+        g = shielded_argmax(z, allowed)
+        return (0 if g == int(np.argmax(z)) else 2), g
+
+    return CLib(host / "build" / "libecogear_controller.so"), want
+
+
+@settings(max_examples=4000, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(speed=preview, accel=preview, gear=st.integers(-3, 4))
-def test_step_on_any_input_through_ctypes(host, speed, accel, gear):
-    lib = CLib(host / "build" / "libecogear_controller.so")
+def test_step_on_any_input_through_ctypes(reference, speed, accel, gear):
+    """Hostile floats and gears: out of range ones give ERR_ARG or HELD as specified, and
+    every valid window gets ONNX Runtime's gear with the margin and the Python shield."""
+    lib, want = reference
     s, a = np.array(speed, np.float32), np.array(accel, np.float32)
     status, nxt = lib.step(s, a, gear)
     again = lib.step(s, a, gear)
@@ -130,8 +162,10 @@ def test_step_on_any_input_through_ctypes(host, speed, accel, gear):
     ok = bool(np.all((s >= 0) & (s <= np.float32(TOP)) & (a >= -10) & (a <= 10)))
     if not ok:
         assert (status, nxt) == (1, gear)
-    else:
-        assert status in (0, 2) and nxt in (0, 1)
+        return
+    expected = want(s, a, gear)
+    if expected is not None:
+        assert (status, nxt) == expected
 
 
 def test_libfuzzer_with_asan_and_ubsan_finds_nothing(host, tmp_path):
