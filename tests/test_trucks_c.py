@@ -79,6 +79,15 @@ def test_the_m7_fits_its_budget_at_12_gears(truck12_gen):
           f".data+.bss {sec['data'] + sec['bss']} B, stack {stack} B")
     assert sec["text"] + sec["rodata"] <= 64 * 1024, sec
     assert sec["data"] + sec["bss"] + stack <= 4 * 1024, (sec, stack)
+    # no libc call on bare metal, in either routine: at 8 gears and more GCC turned the
+    # DP's zeroing and copying loops into memset/memcpy until they were removed
+    for controller in ("nn", "dp"):
+        lib = truck12_gen[controller, "cortex-m7"] / "build" / "libecogear_controller.a"
+        undefined = subprocess.run(["arm-none-eabi-nm", "-u", str(lib)], capture_output=True,
+                                   text=True, check=True).stdout.split()
+        calls = {u for u in undefined if not u.endswith(":") and u != "U"}
+        # the DP's API returns its objective as a double: one conversion, outside the solve
+        assert calls <= ({"__aeabi_f2d"} if controller == "dp" else set()), (controller, calls)
 
 
 def _truck_windows(every: int) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
