@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Installs everything ecogear needs on a fresh Debian 12 machine (run as root). Idempotent.
+# Installs everything ecogear needs on a fresh Debian 12 machine (run as root) into a project
+# virtual environment, .venv (Debian's python3 refuses system-wide pip, PEP 668). Idempotent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 apt_pkgs=(cmake gcc g++ gcc-arm-linux-gnueabihf libc6-dev-armhf-cross binutils-arm-linux-gnueabihf
-          qemu-user cppcheck clang libclang-rt-14-dev valgrind
+          qemu-user cppcheck clang libclang-rt-14-dev valgrind file python3-venv
           gcc-aarch64-linux-gnu libc6-dev-arm64-cross binutils-aarch64-linux-gnu
           gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)
 missing=()
@@ -16,7 +17,9 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+VPY=.venv/bin/python
 # torch first, pinned: this spec takes the local CPU build; anything else may pull CUDA.
-"$PY" -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '2.13.0')" 2>/dev/null \
-  || "$PY" -m pip install -q torch==2.13.0
-"$PY" -m pip install -q -e ".[test]"
+"$VPY" -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '2.13.0')" 2>/dev/null \
+  || "$VPY" -m pip install -q torch==2.13.0
+"$VPY" -m pip install -q -e ".[test]"

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The main job, end to end on the default configuration; results land in results/.
+# The main job, end to end on every vehicle preset; results land in results/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
-ecogear-demo --out results --readme README.md "$@"
+.venv/bin/ecogear-demo --out results --readme README.md "$@"

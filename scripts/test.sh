@@ -3,5 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
-ruff check python tests
-python3 -m pytest -q "$@"
+.venv/bin/ruff check python tests scripts
+.venv/bin/python -m pytest -q "$@"
