@@ -83,11 +83,15 @@ def test_the_m7_fits_its_budget_at_12_gears(truck12_gen):
     # DP's zeroing and copying loops into memset/memcpy until they were removed
     for controller in ("nn", "dp"):
         lib = truck12_gen[controller, "cortex-m7"] / "build" / "libecogear_controller.a"
-        undefined = subprocess.run(["arm-none-eabi-nm", "-u", str(lib)], capture_output=True,
-                                   text=True, check=True).stdout.split()
-        calls = {u for u in undefined if not u.endswith(":") and u != "U"}
+        calls = _nm(lib, "-u") - _nm(lib, "--defined-only")  # what no object of it has
         # the DP's API returns its objective as a double: one conversion, outside the solve
         assert calls <= ({"__aeabi_f2d"} if controller == "dp" else set()), (controller, calls)
+
+
+def _nm(lib: Path, *flags: str) -> set[str]:
+    out = subprocess.run(["arm-none-eabi-nm", *flags, str(lib)], capture_output=True,
+                         text=True, check=True).stdout
+    return {ln.split()[-1] for ln in out.splitlines() if ln and not ln.endswith(":")}
 
 
 def _truck_windows(every: int) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
