@@ -224,3 +224,44 @@ def test_a_renamed_dp_library_belongs_to_its_config(tmp_path):
     r = run_cli("ecogear-eval", "--cycle", "nedc", "--controller", "c", "--c-lib",
                 str(out / "build" / "libfoo_controller.so"), "--no-progress")
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.slow
+def test_the_dwell_is_honoured_under_a_measured_preview_and_in_the_fmu(dwell_dp, tmp_path):
+    """A 3-gear DP routine with a 3 s dwell: fed its own predictor's window (decay preview)
+    through the harness, it decides as the Python DP on the same preview with the same held
+    steps; and its FMU, which counts the held steps from the gears it is told, decides in a
+    closed-loop master as the library in ecogear's loop. Neither ever shifts before the
+    dwell has elapsed where the held gear is allowed."""
+    from ecogear.controllers import DPController
+    from ecogear.harness import CController
+    from ecogear.preview import preview_from
+    from ecogear.sim import simulate
+
+    from .test_fmu import _master
+
+    cfg_file, _ = dwell_dp
+    decay = tmp_path / "decay.toml"
+    decay.write_text(DWELL_TOML + "[preview]\nmodel = \"decay\"\n")
+    cfg = load_config(str(decay))
+    vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    lib = generate_dp(tmp_path / "decay_host", "host", "--config", str(decay))
+    preview = preview_from(cfg, vehicle.top_speed_mps)
+    p = CycleProblem(load_cycle("udds"), vehicle, cfg.problem.horizon, preview)
+    ctrl = CController(lib / "build" / "libecogear_controller.so", preview)
+    assert ctrl.measured
+    c_run = simulate(p, ctrl, costs)
+    py_run = simulate(p, DPController(costs), costs)
+    assert np.array_equal(c_run.gears, py_run.gears)
+    assert c_run.dwell_overrides == 0 and c_run.shifts > 10
+
+    plain = load_config(str(cfg_file))
+    out = tmp_path / "fmu"
+    r = run_cli("ecogear-codegen", "--controller", "dp", "--config", str(cfg_file), "--target",
+                "fmu", "--out", str(out), "--build")
+    assert r.returncode == 0, r.stderr
+    q = CycleProblem(load_cycle("udds"), Vehicle(plain), plain.problem.horizon)
+    ref = simulate(q, CController(out / "build" / "libecogear_controller.so"),
+                   costs_from(plain))
+    assert ref.dwell_overrides == 0
+    assert np.array_equal(_master(out / "ecogear.fmu", q), ref.gears)

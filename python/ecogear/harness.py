@@ -150,10 +150,14 @@ class CController:
                          and self.lib.preview == preview.describe())
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
-        if self.lib.is_dp and not self.measured:  # the DP honours the dwell: pass held steps
-            st, plan, _ = self.lib.dp_solve(window.speed_mps, window.accel_mps2, gear,
-                                            held_steps, window.grade)
-            g = int(plan[0])
+        if self.lib.is_dp:  # the DP honours the dwell: the held steps go to PREFIX_dp_solve
+            speed, accel = window.speed_mps, window.accel_mps2
+            st = 0
+            if self.measured:  # the routine's own predictor first
+                st, speed, accel = self.lib.predict(window.speed_now, window.accel_last)
+            if st == 0:
+                st, plan, _ = self.lib.dp_solve(speed, accel, gear, held_steps, window.grade)
+            g = int(plan[0]) if st == 0 else gear
         elif self.measured:
             st, g = self.lib.step_measured(window.speed_now, window.accel_last, gear,
                                            window.grade)

@@ -55,6 +55,8 @@ def fmu_context(ctx: dict) -> dict:
     if ctx["controller"] == "nn":
         sources.append(f"{p}_weights.c")
     return {"fmu_vars": variables, "fmu_reals": variables[:r],
+            # the DP under a minimum dwell counts the held steps itself
+            "dwell_fmu": ctx["controller"] == "dp" and ctx["D"] > 1,
             "fmu_guid": "{" + str(uuid.uuid5(uuid.NAMESPACE_OID, ctx["weights_hash"] + p)) + "}",
             "fmu_sources": sources}
 
