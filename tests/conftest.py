@@ -29,14 +29,27 @@ def pytest_collection_modifyitems(config, items):
 # in process or in a CLI subprocess (run_cli installs the same guard in the child).
 SLOW_PROGRAMS = {"cmake", "qemu-arm", "qemu-aarch64", "qemu-system-arm", "valgrind"}
 _FAST: dict[str, str] = {}  # the running test's id, while it is a fast-lane test
-_CHILD_GUARD = (
-    "import sys\n"
-    "import ecogear.codegen.generate as _g\n"
-    "import ecogear.nn.train as _t\n"
-    "def _stop(*a, **k):\n"
-    "    sys.exit('{test} trains or builds: mark it @pytest.mark.slow')\n"
-    "_t.train = _stop\n"
-    "_g.build = _stop\n")
+# Installed in a fast-lane test's CLI child: when ecogear.nn.train or ecogear.codegen.generate
+# is imported (lazily, as the CLI does: importing them up front would cost the child torch's
+# import), its train or build is replaced by an exit naming the test.
+_CHILD_GUARD = """
+import importlib.abc, importlib.machinery, sys
+_STOP = {{"ecogear.nn.train": "train", "ecogear.codegen.generate": "build"}}
+def _stop(*a, **k):
+    sys.exit("{test} trains or builds: mark it @pytest.mark.slow")
+class _Guard(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name not in _STOP:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        run = spec.loader.exec_module
+        def exec_module(module):
+            run(module)
+            setattr(module, _STOP[name], _stop)
+        spec.loader.exec_module = exec_module
+        return spec
+sys.meta_path.insert(0, _Guard())
+"""
 
 
 @pytest.fixture(autouse=True)
@@ -108,7 +121,7 @@ def cli_argv(prog: str, *args: str) -> list[str]:
     code = f"import sys; from ecogear.cli import {prog.replace('ecogear-', '')}_main as m; " \
            "sys.exit(m(sys.argv[1:]))"
     if _FAST:  # a fast-lane test: the child may not train or build either
-        code = _CHILD_GUARD.format(test=_FAST["test"]) + code
+        code = _CHILD_GUARD.format(test=_FAST["test"]) + "\n" + code
     return [sys.executable, "-c", code, *args]
 
 
