@@ -1,4 +1,7 @@
-"""Driving cycles: NEDC built from the regulation's table, bundled WLTC 3b and UDDS, user CSVs.
+"""Driving cycles: NEDC built from the regulation's table, the bundled time traces (WLTC 3b,
+UDDS, the ARB transient) and routes along distance (the EPA Phase 2 cruise routes, regional
+and long-haul truck routes), and a user's CSV trace or VECTO route. A route becomes a cycle
+through the config's driver model (ecogear.route), once per vehicle.
 
 A cycle is a speed trace sampled every dt; step k goes from speed[k] to speed[k+1] with
 constant acceleration, so a cycle of duration D has D/dt steps.
