@@ -29,12 +29,12 @@ def pytest_collection_modifyitems(config, items):
 # in process or in a CLI subprocess (run_cli installs the same guard in the child).
 SLOW_PROGRAMS = {"cmake", "qemu-arm", "qemu-aarch64", "qemu-system-arm", "valgrind"}
 _FAST: dict[str, str] = {}  # the running test's id, while it is a fast-lane test
-# Installed in a fast-lane test's CLI child: when ecogear.nn.train or ecogear.codegen.generate
+# Installed in a fast-lane test's CLI child: when ecogear.nn.train or ecogear.codegen.output
 # is imported (lazily, as the CLI does: importing them up front would cost the child torch's
 # import), its train or build is replaced by an exit naming the test.
 _CHILD_GUARD = """
 import importlib.abc, importlib.machinery, sys
-_STOP = {{"ecogear.nn.train": "train", "ecogear.codegen.generate": "build"}}
+_STOP = {{"ecogear.nn.train": "train", "ecogear.codegen.output": "build"}}
 def _stop(*a, **k):
     sys.exit("{test} trains or builds: mark it @pytest.mark.slow")
 class _Guard(importlib.abc.MetaPathFinder):
@@ -59,7 +59,7 @@ def _fast_lane_guard(request, monkeypatch):
     if request.node.get_closest_marker("slow") is not None:
         yield
         return
-    import ecogear.codegen.generate as generate
+    import ecogear.codegen.output as output
     import ecogear.nn.train as train
 
     test = request.node.nodeid
@@ -68,7 +68,7 @@ def _fast_lane_guard(request, monkeypatch):
         pytest.fail(f"{test} trains or builds: mark it @pytest.mark.slow")
 
     monkeypatch.setattr(train, "train", stop)
-    monkeypatch.setattr(generate, "build", stop)
+    monkeypatch.setattr(output, "build", stop)
     for name in ("run", "Popen"):
         real = getattr(subprocess, name)
 

@@ -427,7 +427,7 @@ def test_c_string_literals_hold_any_text(tmp_path):
     compiler, and the JSON stays valid."""
     import json
 
-    from ecogear.codegen.generate import c_string
+    from ecogear.codegen.context import c_string
 
     texts = [json.dumps({"model": "recorded", "recorded_dir": 'C:\\logs\\"q"\n é'}),
              'plain', '\\', '"', "\x01\x7f", "é0"]

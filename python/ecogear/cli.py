@@ -160,6 +160,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
 
 
 def codegen_main(argv: Sequence[str] | None = None) -> int:
+    from .codegen.generate import FORMATS
     from .codegen.targets import TARGETS
 
     p = argparse.ArgumentParser(
@@ -173,9 +174,11 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--config", metavar="FILE", help="TOML configuration (--controller dp)")
     p.add_argument("--preset", choices=sorted(PRESETS),
                    help="base configuration (--controller dp; default: default)")
-    p.add_argument("--target", choices=tuple(TARGETS), default="arm",
+    p.add_argument("--target", choices=(*TARGETS, *FORMATS), default="arm",
                    help="what --build builds for: " + "; ".join(
-                       f"{t.name}: {t.description}" for t in TARGETS.values()))
+                       f"{t.name}: {t.description}" for t in TARGETS.values())
+                   + "; fmu: the host build plus OUT/PREFIX.fmu, an FMI 2.0 co-simulation FMU "
+                     "for simulation tools (an output format, not a target)")
     p.add_argument("--out", metavar="OUT", required=True, help="output folder (replaced)")
     p.add_argument("--prefix", help="C symbol prefix (default: codegen.prefix of the config)")
     p.add_argument("--build", action="store_true", help="configure and build with CMake")
@@ -195,8 +198,11 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
         command = shlex.join(["ecogear-codegen", *(argv if argv is not None else sys.argv[1:])])
         cfg = load_config(args.config, args.preset or "default") \
             if args.controller == "dp" else None
-        res = generate(Path(args.model) if args.model else None, Path(args.out), args.target,
-                       args.prefix, args.build, command, controller=args.controller, cfg=cfg)
+        # an output format is written over the host build
+        fmt = (args.target,) if args.target in FORMATS else ()
+        res = generate(Path(args.model) if args.model else None, Path(args.out),
+                       "host" if fmt else args.target, args.prefix, args.build, command,
+                       controller=args.controller, cfg=cfg, formats=fmt)
         state = "unchanged (inputs hash match)" if res["unchanged"] else "written"
         what = "DP MPC" if args.controller == "dp" else "network"
         print(f"{args.out}: {res['prefix']} controller ({what}) for {args.target}, {state}"

@@ -16,19 +16,19 @@ from ..preview import preview_from
 from ..problem import Costs, costs_from
 from ..solvers.dp import solve_dp
 from ..vehicle import Vehicle
-from .generate import (
+from .context import (
     GOLDEN_WINDOWS,
     bench_context,
     dlit,
     golden_grades,
     golden_problems,
     guard_rows,
-    inputs_digest,
     lit,
     physics_context,
-    render_files,
     with_prefix,
 )
+from .output import inputs_digest
+from .templates import render_files
 
 # The objective must agree with Python's to this relative error: in double precision the
 # same operations in another order (measured: 1.5e-16); in float (a single-precision FPU)
@@ -90,7 +90,7 @@ def _golden(vehicle: Vehicle, cfg: Config, problems: list, n: int, g: int) -> li
 
 def render_dp(cfg: Config, prefix: str | None, command: str,
               bench_cycles: Sequence[str] | None = None,
-              fmu: bool = False) -> tuple[dict[str, str], dict]:
+              formats: Sequence[str] = ()) -> tuple[dict[str, str], dict]:
     """The generated files of the DP routine and their reuse stamp."""
     cfg = with_prefix(cfg, prefix)
     vehicle = Vehicle(cfg)
@@ -109,6 +109,6 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     if cfg.motor.map_csv:  # the map's contents, not only its name
         path = Path(cfg.base_dir) / cfg.motor.map_csv
         inputs["map_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return render_files(ctx, fmu), {"prefix": p, "controller": "dp",
+    return render_files(ctx, formats), {"prefix": p, "controller": "dp",
                                "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
                                "weights_sha256": ctx["weights_hash"]}

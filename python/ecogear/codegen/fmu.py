@@ -15,6 +15,8 @@ from ..errors import EcogearError
 from ..resources import runtime_dir
 
 PLATFORM = "linux64"  # FMI 2.0's name for the binaries of an x86-64 Linux host
+# the FMU's own templates -> generated files (beside the routine's)
+FMU_FILES = {"fmu.c.j2": "fmu/{p}_fmu.c", "modelDescription.xml.j2": "fmu/modelDescription.xml"}
 
 
 def _var(name: str, vr: int, kind: str, causality: str, start: str, description: str) -> dict:

@@ -49,9 +49,6 @@ class Target:
 
 TARGETS: dict[str, Target] = {t.name: t for t in (
     Target("host", "this machine (x86-64: SSE2 kernels)", "cc", "", "", ()),
-    # the host build, plus OUT/PREFIX.fmu (FMI 2.0 co-simulation) for simulation tools
-    Target("fmu", "an FMI 2.0 co-simulation FMU for simulation tools (sources and the host's "
-           "binary)", "cc", "", "", ()),
     Target("arm", "ARM Cortex-A15, NEON-VFPv4, hard float (dSPACE MicroAutoBox III class)",
            "arm-linux-gnueabihf-gcc", "arm-linux-gnueabihf-",
            "-mcpu=cortex-a15 -mfpu=neon-vfpv4 -mfloat-abi=hard",

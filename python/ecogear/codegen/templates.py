@@ -1,0 +1,66 @@
+"""The Jinja2 templates and the file table: which template becomes which generated file,
+for every controller and per controller, plus the cross targets' toolchain and board files
+and a copy of the C runtime."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import jinja2
+
+from ..resources import runtime_dir, templates_dir
+from .targets import CROSS, TARGETS
+
+
+def _env() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())),
+                              undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True)
+
+
+# template -> generated file, for every controller, then per controller
+FILES = {
+    "controller.h.j2": "{p}_controller.h", "bench.c.j2": "{p}_bench.c",
+    "ecu_task.c.j2": "{p}_ecu_task.c", "CMakeLists.txt.j2": "CMakeLists.txt",
+    "count_instructions.cmake.j2": "cmake/count_instructions.cmake",
+}
+
+
+# qemu's MPS2-AN500 board (the bare-metal target's test programs)
+BOARD_FILES = {"qemu_board.sh.j2": "cmake/qemu-mps2-an500.sh",
+               "mps2_startup.c.j2": "cmake/mps2-an500-startup.c",
+               "mps2.ld.j2": "cmake/mps2-an500.ld"}
+
+
+CONTROLLER_FILES = {
+    "nn": {"controller.c.j2": "{p}_controller.c", "weights.h.j2": "{p}_weights.h",
+           "weights.c.j2": "{p}_weights.c", "selftest.c.j2": "{p}_selftest.c"},
+    "dp": {"dp_controller.c.j2": "{p}_controller.c", "dp_selftest.c.j2": "{p}_selftest.c"},
+}
+
+
+def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
+    """Every generated file from one template context: the controller's own, the shared
+    ones, one CMake toolchain file per cross target (so one generated folder builds for any
+    of them), the C runtime, and each output format's own files (the FMU's wrapper and
+    modelDescription.xml)."""
+    env = _env()
+    p = ctx["prefix"]
+    files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
+    if "fmu" in formats:
+        from .fmu import FMU_FILES, fmu_context
+
+        ctx = {**ctx, **fmu_context(ctx)}
+        files.update(FMU_FILES)
+    out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in files.items()}
+    for name in CROSS:
+        t = TARGETS[name]
+        out[f"cmake/{t.toolchain}"] = env.get_template("toolchain.cmake.j2").render(**ctx, t=t)
+        if t.bare_metal:  # the board the test programs run on
+            for src, dst in BOARD_FILES.items():
+                out[dst] = env.get_template(src).render(**ctx, t=t)
+    for f in runtime_dir().glob("*.h"):
+        out[f"runtime/{f.name}"] = f.read_text(encoding="utf-8")
+    return out
+
+
