@@ -16,9 +16,21 @@ METHODS = ("c_host", *CROSS_METHODS, "ctypes", "onnxruntime", "pytorch", "dp_c",
 
 
 @pytest.fixture(scope="module")
-def bench(trained_model, tmp_path_factory):
+def bench(trained_model, host, arm, aarch64, cortex_m7, dp_builds, tmp_path_factory):
+    """The benchmark's work folder holds the session's own generations (the same inputs, so
+    ecogear-bench finds them unchanged and only checks their builds) instead of rebuilding
+    eight identical projects."""
+    from ecogear.codegen.targets import TARGETS
+
     tmp = tmp_path_factory.mktemp("bench")
-    r = run_cli("ecogear-bench", "--model", str(trained_model), "--work", str(tmp / "work"),
+    work = tmp / "work"
+    work.mkdir()
+    for target, gen in {"host": host, "arm": arm, "aarch64": aarch64,
+                        "cortex-m7": cortex_m7}.items():
+        (work / f"c_{TARGETS[target].key}").symlink_to(gen, target_is_directory=True)
+        (work / f"dp_{TARGETS[target].key}").symlink_to(dp_builds[target],
+                                                        target_is_directory=True)
+    r = run_cli("ecogear-bench", "--model", str(trained_model), "--work", str(work),
                 "--json", str(tmp / "bench.json"), "--markdown", str(tmp / "bench.md"))
     assert r.returncode == 0, r.stderr
     return tmp, json.loads((tmp / "bench.json").read_text()), r.stdout

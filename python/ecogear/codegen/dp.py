@@ -4,9 +4,7 @@ Its self-test checks the plan and objective against the Python DP on golden wind
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -96,8 +94,10 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     vehicle = Vehicle(cfg)
     n, g = cfg.problem.horizon, vehicle.num_gears
     preview = preview_from(cfg, vehicle.top_speed_mps)
-    ctx = physics_context(cfg, vehicle, preview.describe(), n, g, dp_hash(cfg), cfg.digest(),
-                          command)
+    # the routine depends on the physics alone (not the training): its provenance and its
+    # reuse stamp name the physics digest, as its model hash does
+    ctx = physics_context(cfg, vehicle, preview.describe(), n, g, dp_hash(cfg),
+                          cfg.physics_digest(), command)
     bench_cycles = list(bench_cycles or [cfg.cycle_path(c) for c in cfg.codegen.windows])
     problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
     ctx.update(controller="dp", num_inputs=0, cases=_golden(vehicle, cfg, problems, n, g),
@@ -105,10 +105,9 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
                tol_objective_float=format(TOL_OBJECTIVE_FLOAT, "g"), **guard_rows(n),
                **bench_context(bench_problems, problems))
     p = ctx["prefix"]
-    inputs = {"controller": "dp", "config": cfg.to_dict()}
-    if cfg.motor.map_csv:  # the map's contents, not only its name
-        path = Path(cfg.base_dir) / cfg.motor.map_csv
-        inputs["map_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    # the physics (a user map by its contents), and where the golden windows come from
+    inputs = {"controller": "dp", "physics": cfg.physics_digest(),
+              "windows": list(cfg.codegen.windows), "driver": cfg.to_dict()["driver"]}
     return render_files(ctx, formats), {"prefix": p, "controller": "dp",
                                "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
                                "weights_sha256": ctx["weights_hash"]}
