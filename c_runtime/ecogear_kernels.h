@@ -29,6 +29,7 @@
 
 #include <stdbool.h>
 #include <stdint.h>
+#include <string.h> /* memcpy: a float's bits (the M-profile input guard), one load */
 #if defined(__FP_FAST_FMAF)
 #include <math.h> /* fmaf: one instruction (the portable kernels' multiply-add, below) */
 #endif
@@ -61,6 +62,26 @@
 #else
 #define ECOGEAR_USE_SSE2 0
 #endif
+/* M-profile ARM with a single-precision FPU of 32 registers and VFMA (Cortex-M4F, M7, M33,
+ * ...), GCC or clang: the dense layers and the output rows in inline assembly (weights loaded
+ * by VLDM in blocks of 8, the accumulators held in registers). The tanh is in assembly too
+ * where the FPU is FPv5 (VMINNM/VMAXNM: Cortex-M7, ARMv8-M). clang says so (__ARM_FPV5__);
+ * GCC does not tell FPv5 from FPv4, and GNU as accepts VMINNM for an FPv4 core (which would
+ * fault on it), so GCC builds for a Cortex-M7 say -DECOGEAR_FPV5 (the cortex-m7 target's
+ * flags do); without it they get the C tanh. */
+#if !ECOGEAR_USE_NEON && !ECOGEAR_USE_SSE2 && !defined(ECOGEAR_PORTABLE) && defined(__GNUC__) && \
+    defined(__ARM_ARCH_PROFILE) && (__ARM_ARCH_PROFILE == 'M') && defined(__ARM_FP) &&      \
+    ((__ARM_FP & 4) != 0) && defined(__ARM_FEATURE_FMA) && defined(__thumb2__)
+#define ECOGEAR_USE_MVFP 1
+#if defined(__ARM_FPV5__) || defined(ECOGEAR_FPV5) || (__ARM_ARCH >= 8)
+#define ECOGEAR_MVFP_TANH 1
+#else
+#define ECOGEAR_MVFP_TANH 0
+#endif
+#else
+#define ECOGEAR_USE_MVFP 0
+#define ECOGEAR_MVFP_TANH 0
+#endif
 
 /* The dense layers are forced inline, so their sizes are constants: the call, the
  * callee-saved NEON registers and the argument shuffling cost about 40 instructions per
@@ -81,7 +102,7 @@
 
 /* Rational approximation of tanh (odd 13/6 minimax, the coefficients of Eigen's ptanh_float),
  * input clamped to +-7.90531110763549805 where it reaches 1.0f. The maximum absolute error
- * against torch.tanh over every float32 input is measured exhaustively by the test suite
+ * against torch.tanh is measured by the test suite on every float32 of [2^-12, 10)
  * (tests/test_tanh.py) and recorded in README. */
 #define ECOGEAR_TANH_CLAMP 7.90531110763549805f
 #define ECOGEAR_TANH_A1 4.89352455891786e-03f
@@ -121,7 +142,7 @@ static inline float ecogear_rt_tanhf(float x)
 #if ECOGEAR_USE_SSE2
 /* The same operations as ecogear_rt_tanhf on four lanes (MINPS/MAXPS match the ternaries,
  * NaN included; no FMA; a true division), so its results are bit-identical to the scalar
- * path, which the test suite checks exhaustively. */
+ * path, which the test suite checks on every input it sweeps. */
 static inline __m128 ecogear_rt_tanh_sse(__m128 x)
 {
     const __m128 c = _mm_max_ps(_mm_set1_ps(-ECOGEAR_TANH_CLAMP),
@@ -253,6 +274,15 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
 }
 #endif
 
+/* AArch64, GCC: hides a pointer's value, so that the inputs are loaded where they are used.
+ * Otherwise GCC hoists layer 1's inputs out of the loop over blocks as 16 lane broadcasts
+ * (DUP), which leaves too few registers for the block and costs copies and spills. */
+#if ECOGEAR_A64 && defined(__GNUC__)
+#define ECOGEAR_OPAQUE(p) __asm__("" : "+r"(p))
+#else
+#define ECOGEAR_OPAQUE(p) ((void)0)
+#endif
+
 /* A += (16 weights at W) * X[L], W advanced. */
 #define ECOGEAR_MLA16(A, W, X, L)                                                             \
     do {                                                                                      \
@@ -307,6 +337,7 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
         int32_t i_ = 0;                                                                       \
         for (; i_ + 16 <= (n); i_ += 16) {                                                    \
             const float *xp_ = (x) + i_;                                                      \
+            ECOGEAR_OPAQUE(xp_);                                                              \
             const float32x4x4_t xq_ = ecogear_rt_ld4q(&xp_);                                  \
             ECOGEAR_MLA_X4(A, B, W, xq_.val[0], wide);                                        \
             ECOGEAR_MLA_X4(A, B, W, xq_.val[1], wide);                                        \
@@ -314,7 +345,9 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
             ECOGEAR_MLA_X4(A, B, W, xq_.val[3], wide);                                        \
         }                                                                                     \
         for (; i_ + 8 <= (n); i_ += 8) {                                                      \
-            const float32x4_t x0_ = vld1q_f32((x) + i_), x1_ = vld1q_f32((x) + i_ + 4);       \
+            const float *xp_ = (x) + i_;                                                      \
+            ECOGEAR_OPAQUE(xp_);                                                              \
+            const float32x4_t x0_ = vld1q_f32(xp_), x1_ = vld1q_f32(xp_ + 4);                 \
             ECOGEAR_MLA_X4(A, B, W, x0_, wide);                                               \
             ECOGEAR_MLA_X4(A, B, W, x1_, wide);                                               \
         }                                                                                     \
@@ -337,8 +370,25 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, c
                                               int wide)
 {
     const float *wp = *w;
+#if ECOGEAR_A64
+    /* quad by quad (LDP): a four-register LD1 puts the accumulators in one register tuple,
+     * which GCC then copies out, a MOV each */
+    float32x4x4_t lo, hi;
+    lo.val[0] = vld1q_f32(b);
+    lo.val[1] = vld1q_f32(b + 4);
+    lo.val[2] = vld1q_f32(b + 8);
+    lo.val[3] = vld1q_f32(b + 12);
+    hi = lo;
+    if (wide != 0) {
+        hi.val[0] = vld1q_f32(b + 16);
+        hi.val[1] = vld1q_f32(b + 20);
+        hi.val[2] = vld1q_f32(b + 24);
+        hi.val[3] = vld1q_f32(b + 28);
+    }
+#else
     float32x4x4_t lo = ecogear_rt_ld4q(&b);
     float32x4x4_t hi = (wide != 0) ? ecogear_rt_ld4q(&b) : lo;
+#endif
     ECOGEAR_ACCUMULATE(lo, hi, wp, xa, na, wide);
     ECOGEAR_ACCUMULATE(lo, hi, wp, xb, nb, wide);
     *w = wp;
@@ -410,6 +460,86 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
 }
 #define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 1)
 #define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 0)
+#elif ECOGEAR_USE_MVFP
+/* One input X (a register of s24-s31) times the 16 weights at [w] (two VLDM of 8, w advanced)
+ * into the accumulators s0-s15, fused (VFMA), each output in input order as the portable
+ * path; SKIP: the assembly that passes the other half of a 32-wide block. */
+#define ECOGEAR_MV_IN(X, SKIP)                                                                \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, " X "\n\tvfma.f32 s1, s17, " X "\n\t"                                   \
+    "vfma.f32 s2, s18, " X "\n\tvfma.f32 s3, s19, " X "\n\t"                                   \
+    "vfma.f32 s4, s20, " X "\n\tvfma.f32 s5, s21, " X "\n\t"                                   \
+    "vfma.f32 s6, s22, " X "\n\tvfma.f32 s7, s23, " X "\n\t"                                   \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, " X "\n\tvfma.f32 s9, s17, " X "\n\t"                                   \
+    "vfma.f32 s10, s18, " X "\n\tvfma.f32 s11, s19, " X "\n\t"                                 \
+    "vfma.f32 s12, s20, " X "\n\tvfma.f32 s13, s21, " X "\n\t"                                 \
+    "vfma.f32 s14, s22, " X "\n\tvfma.f32 s15, s23, " X "\n\t" SKIP
+/* y[0..16) = init[0..16) + the 16 outputs' weights at *w times x[0..n): eight inputs per
+ * VLDM and loop pass, then one at a time; *w advanced. SKIP as above. init may be y. */
+#define ECOGEAR_MV_HALF(SKIP)                                                                 \
+    __asm__ volatile("vldmia %[b], {s0-s15}\n\t"                                              \
+                     "cmp %[n8], #0\n\t"                                                      \
+                     "beq 2f\n"                                                               \
+                     "1:\n\t"                                                                 \
+                     "vldmia %[x]!, {s24-s31}\n\t"                                            \
+                     ECOGEAR_MV_IN("s24", SKIP) ECOGEAR_MV_IN("s25", SKIP)                    \
+                     ECOGEAR_MV_IN("s26", SKIP) ECOGEAR_MV_IN("s27", SKIP)                    \
+                     ECOGEAR_MV_IN("s28", SKIP) ECOGEAR_MV_IN("s29", SKIP)                    \
+                     ECOGEAR_MV_IN("s30", SKIP) ECOGEAR_MV_IN("s31", SKIP)                    \
+                     "subs %[n8], %[n8], #1\n\t"                                              \
+                     "bne 1b\n"                                                               \
+                     "2:\n\t"                                                                 \
+                     "cmp %[n1], #0\n\t"                                                      \
+                     "beq 4f\n"                                                               \
+                     "3:\n\t"                                                                 \
+                     "vldmia %[x]!, {s24}\n\t"                                                \
+                     ECOGEAR_MV_IN("s24", SKIP)                                               \
+                     "subs %[n1], %[n1], #1\n\t"                                              \
+                     "bne 3b\n"                                                               \
+                     "4:\n\t"                                                                 \
+                     "vstmia %[y], {s0-s15}"                                                  \
+                     : [w] "+r"(wp), [x] "+r"(xp), [n8] "+r"(n8), [n1] "+r"(n1)               \
+                     : [b] "r"(init), [y] "r"(y)                                              \
+                     : "s0", "s1", "s2", "s3", "s4", "s5", "s6", "s7", "s8", "s9", "s10",     \
+                       "s11", "s12", "s13", "s14", "s15", "s16", "s17", "s18", "s19", "s20",  \
+                       "s21", "s22", "s23", "s24", "s25", "s26", "s27", "s28", "s29", "s30",  \
+                       "s31", "cc", "memory")
+
+/* Sixteen outputs (half of a 32-wide block if wide, else a 16-wide block) over one input
+ * segment. */
+ECOGEAR_HOT_INLINE void ecogear_rt_half_mvfp(const float **w, const float *init,
+                                             const float *x, int32_t n, float *y, int wide)
+{
+    const float *wp = *w;
+    const float *xp = x;
+    int32_t n8 = n / 8, n1 = n % 8;
+    if (wide != 0) {
+        ECOGEAR_MV_HALF("add %[w], %[w], #64\n\t");
+    } else {
+        ECOGEAR_MV_HALF("");
+    }
+    *w = wp;
+}
+
+/* y = b + W [xa; xb] for one block of 32 (wide) or 16 outputs, sixteen at a time: the
+ * second segment starts from the first's sums in y. *w is advanced past the block. */
+ECOGEAR_HOT_INLINE void ecogear_rt_block_mvfp(const float **w, const float *b, const float *xa,
+                                              int32_t na, const float *xb, int32_t nb, float *y,
+                                              int wide)
+{
+    int32_t h;
+    for (h = 0; h < ((wide != 0) ? 32 : 16); h += 16) {
+        const float *wp = *w + h;
+        ecogear_rt_half_mvfp(&wp, b + h, xa, na, y + h, wide);
+        if (nb > 0) {
+            ecogear_rt_half_mvfp(&wp, y + h, xb, nb, y + h, wide);
+        }
+    }
+    *w += (na + nb) * ((wide != 0) ? 32 : 16);
+}
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_mvfp(w, b, xa, na, xb, nb, y, 1)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_mvfp(w, b, xa, na, xb, nb, y, 0)
 #else
 /* w * x + a: fused where the FPU has a fast single-precision FMA (GCC and clang define
  * __FP_FAST_FMAF: the Cortex-M7's VFMA.F32, one instruction, no libm call; under ISO C GCC
@@ -493,16 +623,92 @@ ECOGEAR_HOT_INLINE void ecogear_rt_dense(const float *w, const float *b, const f
     ecogear_rt_dense2(w, b, x, n_in, x, 0, y, n_out16);
 }
 
+#if ECOGEAR_MVFP_TANH
+/* tanh of X in place, ecogear_rt_tanhf's Horner scheme fused (VFMA), the p and q chains
+ * interleaved: the coefficients (s0-s10) are reloaded by one VLDM for each input, since VFMA
+ * overwrites its addend; the clamps stay in s11 and s12. VMINNM/VMAXNM clamp as the ternaries
+ * do, but for NaN, which they map to the clamp (+-1 out): no NaN reaches a hidden layer, as
+ * the guard refuses non-finite inputs and the weights are finite. */
+#define ECOGEAR_MV_TANH(X)                                                                    \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, " X ", s11\n\t"                                                          \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                         \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                         \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                        \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                         \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 " X ", s6, s10\n\t"
+#endif
+
 /* y = tanh(y) in place, n a multiple of 16. */
 ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
 {
     int32_t i;
-#if ECOGEAR_A64
-    const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
-    for (i = 0; i < n; i += 8) {
-        vst1q_f32(y + i, ecogear_rt_tanhq_with(vld1q_f32(y + i), &k));
-        vst1q_f32(y + i + 4, ecogear_rt_tanhq_with(vld1q_f32(y + i + 4), &k));
-    }
+#if ECOGEAR_A64 && defined(__GNUC__)
+    /* The NEON tanh's Estrin scheme (ecogear_rt_tanhq_with) in assembly, two quads per pass.
+     * FMLA overwrites its addend, so the five addends are loaded afresh for each quad,
+     * broadcast, by one LD4R and one LD1R: GCC hoists them out of the loop and copies each
+     * (a MOV per addend, and more with LD4R's register tuples). The multipliers are lanes of
+     * v4 and v5, the clamps v6 and v7. */
+    static const float k[16] = {ECOGEAR_TANH_A1,  ECOGEAR_TANH_A5, ECOGEAR_TANH_A9,
+                                ECOGEAR_TANH_B0,  ECOGEAR_TANH_B4, 0.0f,
+                                0.0f,             0.0f,            ECOGEAR_TANH_A3,
+                                ECOGEAR_TANH_A7,  ECOGEAR_TANH_A11, ECOGEAR_TANH_A13,
+                                ECOGEAR_TANH_B2,  ECOGEAR_TANH_B6, ECOGEAR_TANH_CLAMP,
+                                -ECOGEAR_TANH_CLAMP};
+    float *yp = y;
+    int64_t n8 = n / 8;
+    (void)i;
+    __asm__ volatile(
+        "ldp q4, q5, [%[k], #32]\n\t"
+        "dup v6.4s, v5.s[2]\n\t"
+        "dup v7.4s, v5.s[3]\n"
+        "1:\n\t"
+        "ldp q0, q1, [%[y]]\n\t"
+        "ld4r {v16.4s-v19.4s}, [%[k]]\n\t"
+        "ld4r {v24.4s-v27.4s}, [%[k]]\n\t"
+        "ld1r {v20.4s}, [%[k4]]\n\t"
+        "ld1r {v28.4s}, [%[k4]]\n\t"
+        "fmin v0.4s, v0.4s, v6.4s\n\t"
+        "fmin v1.4s, v1.4s, v6.4s\n\t"
+        "fmax v0.4s, v0.4s, v7.4s\n\t"
+        "fmax v1.4s, v1.4s, v7.4s\n\t"
+        "fmul v2.4s, v0.4s, v0.4s\n\t"
+        "fmul v3.4s, v1.4s, v1.4s\n\t"
+        "fmul v21.4s, v2.4s, v2.4s\n\t"
+        "fmul v29.4s, v3.4s, v3.4s\n\t"
+        "fmla v16.4s, v2.4s, v4.s[0]\n\t"
+        "fmla v24.4s, v3.4s, v4.s[0]\n\t"
+        "fmla v17.4s, v2.4s, v4.s[1]\n\t"
+        "fmla v25.4s, v3.4s, v4.s[1]\n\t"
+        "fmla v18.4s, v2.4s, v4.s[2]\n\t"
+        "fmla v26.4s, v3.4s, v4.s[2]\n\t"
+        "fmla v19.4s, v2.4s, v5.s[0]\n\t"
+        "fmla v27.4s, v3.4s, v5.s[0]\n\t"
+        "fmla v20.4s, v2.4s, v5.s[1]\n\t"
+        "fmla v28.4s, v3.4s, v5.s[1]\n\t"
+        "fmla v18.4s, v21.4s, v4.s[3]\n\t"
+        "fmla v26.4s, v29.4s, v4.s[3]\n\t"
+        "fmla v19.4s, v21.4s, v20.4s\n\t"
+        "fmla v27.4s, v29.4s, v28.4s\n\t"
+        "fmla v17.4s, v21.4s, v18.4s\n\t"
+        "fmla v25.4s, v29.4s, v26.4s\n\t"
+        "fmla v16.4s, v21.4s, v17.4s\n\t"
+        "fmla v24.4s, v29.4s, v25.4s\n\t"
+        "fmul v16.4s, v16.4s, v0.4s\n\t"
+        "fmul v24.4s, v24.4s, v1.4s\n\t"
+        "fdiv v0.4s, v16.4s, v19.4s\n\t"
+        "fdiv v1.4s, v24.4s, v27.4s\n\t"
+        "stp q0, q1, [%[y]], #32\n\t"
+        "subs %[n8], %[n8], #1\n\t"
+        "b.ne 1b"
+        : [y] "+r"(yp), [n8] "+r"(n8)
+        : [k] "r"(k), [k4] "r"(k + 4)
+        : "v0", "v1", "v2", "v3", "v4", "v5", "v6", "v7", "v16", "v17", "v18", "v19", "v20",
+          "v21", "v24", "v25", "v26", "v27", "v28", "v29", "cc", "memory");
 #elif ECOGEAR_USE_NEON
     const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
     /* Four quads per iteration, one after the other: the empty asm keeps GCC from
@@ -520,6 +726,30 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
     for (i = 0; i < n; i += 4) {
         _mm_storeu_ps(y + i, ecogear_rt_tanh_sse(_mm_loadu_ps(y + i)));
     }
+#elif ECOGEAR_MVFP_TANH
+    /* The coefficients in the order Horner's scheme uses them, then the clamps. */
+    static const float k[13] = {ECOGEAR_TANH_A13, ECOGEAR_TANH_A11, ECOGEAR_TANH_A9,
+                                ECOGEAR_TANH_A7,  ECOGEAR_TANH_A5,  ECOGEAR_TANH_A3,
+                                ECOGEAR_TANH_A1,  ECOGEAR_TANH_B6,  ECOGEAR_TANH_B4,
+                                ECOGEAR_TANH_B2,  ECOGEAR_TANH_B0,  ECOGEAR_TANH_CLAMP,
+                                -ECOGEAR_TANH_CLAMP};
+    float *yp = y;
+    int32_t n8 = n / 8;
+    (void)i;
+    __asm__ volatile("vldmia %[k], {s0-s12}\n"
+                     "1:\n\t"
+                     "vldmia %[y], {s16-s23}\n\t"
+                     ECOGEAR_MV_TANH("s16") ECOGEAR_MV_TANH("s17") ECOGEAR_MV_TANH("s18")
+                     ECOGEAR_MV_TANH("s19") ECOGEAR_MV_TANH("s20") ECOGEAR_MV_TANH("s21")
+                     ECOGEAR_MV_TANH("s22") ECOGEAR_MV_TANH("s23")
+                     "vstmia %[y]!, {s16-s23}\n\t"
+                     "subs %[n8], %[n8], #1\n\t"
+                     "bne 1b"
+                     : [y] "+r"(yp), [n8] "+r"(n8)
+                     : [k] "r"(k)
+                     : "s0", "s1", "s2", "s3", "s4", "s5", "s6", "s7", "s8", "s9", "s10",
+                       "s11", "s12", "s13", "s14", "s16", "s17", "s18", "s19", "s20", "s21",
+                       "s22", "s23", "cc", "memory");
 #else
     for (i = 0; i < n; ++i) {
         y[i] = ecogear_rt_tanhf(y[i]);
@@ -572,6 +802,34 @@ static inline void ecogear_rt_dot2(const float *r0, const float *r1, const float
     s0 = _mm_cvtss_f32(hi);
     s1 = _mm_cvtss_f32(_mm_shuffle_ps(hi, hi, _MM_SHUFFLE(2, 2, 2, 2)));
     i = n4;
+#elif ECOGEAR_USE_MVFP
+    /* fused, in input order: eight inputs and eight weights of each row per VLDM */
+    const float *p0 = r0, *p1 = r1, *px = x;
+    int32_t n8 = n / 8;
+    __asm__ volatile("cmp %[n8], #0\n\t"
+                     "beq 2f\n"
+                     "1:\n\t"
+                     "vldmia %[x]!, {s8-s15}\n\t"
+                     "vldmia %[p0]!, {s16-s23}\n\t"
+                     "vldmia %[p1]!, {s24-s31}\n\t"
+                     "vfma.f32 %[s0], s16, s8\n\tvfma.f32 %[s1], s24, s8\n\t"
+                     "vfma.f32 %[s0], s17, s9\n\tvfma.f32 %[s1], s25, s9\n\t"
+                     "vfma.f32 %[s0], s18, s10\n\tvfma.f32 %[s1], s26, s10\n\t"
+                     "vfma.f32 %[s0], s19, s11\n\tvfma.f32 %[s1], s27, s11\n\t"
+                     "vfma.f32 %[s0], s20, s12\n\tvfma.f32 %[s1], s28, s12\n\t"
+                     "vfma.f32 %[s0], s21, s13\n\tvfma.f32 %[s1], s29, s13\n\t"
+                     "vfma.f32 %[s0], s22, s14\n\tvfma.f32 %[s1], s30, s14\n\t"
+                     "vfma.f32 %[s0], s23, s15\n\tvfma.f32 %[s1], s31, s15\n\t"
+                     "subs %[n8], %[n8], #1\n\t"
+                     "bne 1b\n"
+                     "2:"
+                     : [x] "+r"(px), [p0] "+r"(p0), [p1] "+r"(p1), [n8] "+r"(n8),
+                       [s0] "+t"(s0), [s1] "+t"(s1)
+                     :
+                     : "s8", "s9", "s10", "s11", "s12", "s13", "s14", "s15", "s16", "s17",
+                       "s18", "s19", "s20", "s21", "s22", "s23", "s24", "s25", "s26", "s27",
+                       "s28", "s29", "s30", "s31", "cc", "memory");
+    i = n - n % 8;
 #endif
     for (; i < n; ++i) {
         s0 = r0[i] * x[i] + s0;
@@ -612,6 +870,26 @@ static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, 
     lo = _mm_add_ps(a, _mm_movehl_ps(a, a));
     s = _mm_cvtss_f32(_mm_add_ps(lo, _mm_shuffle_ps(lo, lo, _MM_SHUFFLE(1, 1, 1, 1))));
     i = n4;
+#elif ECOGEAR_USE_MVFP
+    const float *p = row, *px = x;
+    int32_t n8 = n / 8;
+    __asm__ volatile("cmp %[n8], #0\n\t"
+                     "beq 2f\n"
+                     "1:\n\t"
+                     "vldmia %[x]!, {s8-s15}\n\t"
+                     "vldmia %[p]!, {s16-s23}\n\t"
+                     "vfma.f32 %[s], s16, s8\n\tvfma.f32 %[s], s17, s9\n\t"
+                     "vfma.f32 %[s], s18, s10\n\tvfma.f32 %[s], s19, s11\n\t"
+                     "vfma.f32 %[s], s20, s12\n\tvfma.f32 %[s], s21, s13\n\t"
+                     "vfma.f32 %[s], s22, s14\n\tvfma.f32 %[s], s23, s15\n\t"
+                     "subs %[n8], %[n8], #1\n\t"
+                     "bne 1b\n"
+                     "2:"
+                     : [x] "+r"(px), [p] "+r"(p), [n8] "+r"(n8), [s] "+t"(s)
+                     :
+                     : "s8", "s9", "s10", "s11", "s12", "s13", "s14", "s15", "s16", "s17",
+                       "s18", "s19", "s20", "s21", "s22", "s23", "cc", "memory");
+    i = n - n % 8;
 #endif
     for (; i < n; ++i) {
         s = row[i] * x[i] + s;
@@ -623,7 +901,8 @@ static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, 
  * NaN fails. NEON compares the bit patterns as integers: GCC 12 lowers NEON float compares
  * to scalar VFP code unless unsafe float optimisations are on. For non-negative floats the
  * order of the bits is the order of the values and NaNs sort above +Inf; -0.0 (0x80000000)
- * counts as 0. */
+ * counts as 0. The M-profile path compares the same bit patterns in core registers. top and
+ * amax are non-negative and finite. */
 static inline bool ecogear_rt_inputs_ok(const float *speed, const float *accel, int32_t n,
                                         float top, float amax)
 {
@@ -646,6 +925,23 @@ static inline bool ecogear_rt_inputs_ok(const float *speed, const float *accel, 
     }
     r = vpmin_u32(vget_low_u32(m), vget_high_u32(m));
     ok = vget_lane_u32(vpmin_u32(r, r), 0) != 0u;
+#endif
+#if ECOGEAR_USE_MVFP
+    {
+        /* The same bit-pattern comparisons in the core registers, no branch per element: a
+         * float compare costs VCMP, VMRS and a branch each on the M-profile FPU. */
+        uint32_t ut, ua, bad = 0u;
+        (void)memcpy(&ut, &top, sizeof ut);
+        (void)memcpy(&ua, &amax, sizeof ua);
+        for (; k < n; ++k) {
+            uint32_t us, uc;
+            (void)memcpy(&us, &speed[k], sizeof us);
+            (void)memcpy(&uc, &accel[k], sizeof uc);
+            bad |= ((us > ut) && (us != 0x80000000u)) ? 1u : 0u;
+            bad |= ((uc & 0x7fffffffu) > ua) ? 1u : 0u;
+        }
+        ok = ok && (bad == 0u);
+    }
 #endif
     for (; k < n; ++k) {
         if (!((speed[k] >= 0.0f) && (speed[k] <= top) && (accel[k] >= -amax) &&

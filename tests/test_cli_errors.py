@@ -142,6 +142,7 @@ def test_damaged_model_folder(case, trained_model, host_out, tmp_path):
         _one_line_error(r, needle)
     r = run_cli("ecogear-bench", "--model", str(model), "--work", str(tmp_path / "w"))
     _one_line_error(r, needle)
+    assert not (tmp_path / "w").exists()  # refused before anything is generated or built
 
 
 @pytest.fixture()

@@ -75,7 +75,7 @@ def test_c_matches_pytorch_in_closed_loop(host, model):
     margin = manifest["controller"]["shift_margin"]
     lib = CLib(host / "build" / "libecogear_controller.so")
     from ecogear.harness import CController
-    from ecogear.nn.controller import with_margin
+    from ecogear.nn.decision import with_margin
 
     for name in ("nedc", "wltc3b", "udds"):
         p = CycleProblem(load_cycle(name), vehicle, 8)

@@ -8,11 +8,13 @@ import torch
 
 from ecogear.config import load_config
 from ecogear.errors import EcogearError
-from ecogear.nn.artifacts import load_model, read_manifest, save_artifacts
+from ecogear.nn.artifacts import load_model, save_artifacts
 from ecogear.nn.data import problem_windows
 from ecogear.nn.features import window_features
 from ecogear.nn.loss import binary_penalty, relaxed_objective, training_costs
-from ecogear.nn.model import GearNet, NetSpec
+from ecogear.nn.manifest import read_manifest
+from ecogear.nn.model import GearNet
+from ecogear.nn.spec import NetSpec
 from ecogear.nn.train import train
 from ecogear.problem import sequence_objective
 from ecogear.solvers.dp import solve_dp

@@ -17,7 +17,8 @@ from ecogear.errors import EcogearError
 from ecogear.harness import CLib
 from ecogear.nn.artifacts import load_model
 from ecogear.nn.closed_loop import MARGIN_GRID, first_logits_table
-from ecogear.nn.controller import NNController, shielded_argmax, with_margin
+from ecogear.nn.controller import NNController
+from ecogear.nn.decision import shielded_argmax, with_margin
 from ecogear.preview import Preview, measured_signals, parse_recorded_csv, preview_from
 from ecogear.problem import CycleProblem, costs_from
 from ecogear.sim import simulate

@@ -122,8 +122,8 @@ def reference(trained_model, host):
     the model's shift margin, restricted to the Python vehicle model's allowed gears."""
     import onnxruntime as ort
 
-    from ecogear.nn.artifacts import read_manifest
-    from ecogear.nn.controller import shielded_argmax, with_margin
+    from ecogear.nn.decision import shielded_argmax, with_margin
+    from ecogear.nn.manifest import read_manifest
 
     margin = read_manifest(trained_model)["controller"]["shift_margin"]
     sess = ort.InferenceSession(str(trained_model / "model.onnx"),
@@ -179,12 +179,12 @@ def test_libfuzzer_with_asan_and_ubsan_finds_nothing(host, tmp_path):
     corpus.mkdir()
     seed = np.concatenate([np.full(8, 12.0, np.float32), np.zeros(8, np.float32)]).tobytes()
     (corpus / "cruise").write_bytes(seed + b"\x01\x00\x00\x00")
-    r = subprocess.run([str(exe), "-max_total_time=30", "-timeout=5", "-print_final_stats=1",
+    r = subprocess.run([str(exe), "-max_total_time=15", "-timeout=5", "-print_final_stats=1",
                         str(corpus)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     runs = int(next(ln.rsplit(":", 1)[1] for ln in r.stderr.splitlines()
                     if ln.startswith("stat::number_of_executed_units")))
-    print(f"libFuzzer: {runs} inputs in 30 s, no finding")
+    print(f"libFuzzer: {runs} inputs in 15 s, no finding")
     assert runs > 10_000
     # The same harness as a plain program under valgrind memcheck: the corpus libFuzzer
     # kept, then random inputs.

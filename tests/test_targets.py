@@ -64,6 +64,40 @@ def test_cortex_m7_selftest_ecu_task_and_memory(cortex_m7):
     assert sec["data"] + sec["bss"] + stack <= 4 * 1024, (sec, stack)
 
 
+def test_cortex_m_kernels_and_an_fpv4_core(cortex_m7, tmp_path):
+    """The M7 build runs the M-profile assembly: weights by VLDM in blocks of 8, VFMA, and the
+    tanh clamped by VMINNM/VMAXNM. The same sources built for an FPv4 core (Cortex-M4F,
+    without the M7 target's -DECOGEAR_FPV5) keep the assembly dense layers but take the C
+    tanh, with no VMINNM (an FPv4 core would fault on it), and pass the self-test on qemu's
+    MPS2-AN386 board (a Cortex-M4)."""
+    dis = subprocess.run(["arm-none-eabi-objdump", "-d",
+                          str(cortex_m7 / "build" / "libecogear_controller.a")],
+                         capture_output=True, text=True, check=True).stdout
+    assert len(re.findall(r"vldmia\s+r\d+!, \{s16-s23\}", dis)) >= 16
+    assert len(re.findall(r"vfma\.f32\s+s\d+, s\d+, s\d+", dis)) >= 128
+    assert "vminnm.f32" in dis and "vmaxnm.f32" in dis
+
+    exe = tmp_path / "selftest_m4"
+    cmd = ["arm-none-eabi-gcc", "-std=c99", "-O2", "-fno-math-errno", "-Wall", "-Wextra",
+           "-Werror", "-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-mthumb",
+           "--specs=rdimon.specs", "-T", str(cortex_m7 / "cmake" / "mps2-an500.ld"),
+           str(cortex_m7 / "cmake" / "mps2-an500-startup.c"), f"-I{cortex_m7}",
+           f"-I{cortex_m7 / 'runtime'}",
+           *(str(cortex_m7 / f) for f in ("ecogear_selftest.c", "ecogear_controller.c",
+                                          "ecogear_weights.c")), "-o", str(exe), "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    dis = subprocess.run(["arm-none-eabi-objdump", "-d", str(exe)], capture_output=True,
+                         text=True, check=True).stdout
+    assert "vminnm" not in dis and "vmaxnm" not in dis
+    assert re.search(r"vldmia\s+r\d+!, \{s16-s23\}", dis)
+    r = subprocess.run(["qemu-system-arm", "-M", "mps2-an386", "-cpu", "cortex-m4",
+                        "-nographic", "-monitor", "none", "-semihosting-config",
+                        f"enable=on,target=native,arg={exe}", "-kernel", str(exe)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 failures" in r.stdout
+
+
 def _clang(target: str, src: Path, out: Path, files: list[str]) -> Path:
     """clang compiles; on bare metal arm-none-eabi-gcc links (newlib and the board)."""
     from .conftest import target_cc

@@ -119,7 +119,7 @@ def build_controller(name: str, ctx: Context):
             return ctrl
         no_dwell("the C generated from a network")
         if ctx.model_dir is not None:
-            from .nn.artifacts import read_manifest
+            from .nn.manifest import read_manifest
 
             want = read_manifest(ctx.model_dir)["weights_sha256"]
             if lib.model_hash != want:

@@ -17,8 +17,9 @@ from ..codegen.generate import generate
 from ..codegen.targets import CROSS, TARGETS
 from ..config import Config, config_from_dict
 from ..cycles import load_cycle
-from ..nn.artifacts import check_matches, load_net, read_manifest
+from ..nn.artifacts import load_net
 from ..nn.features import window_features
+from ..nn.manifest import check_matches, read_manifest
 from ..paper import bench_figures
 from ..problem import CycleProblem, costs_from
 from ..vehicle import Vehicle
@@ -70,7 +71,10 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     targets both routines (network and DP) are measured on."""
     n = {"ctypes": 20000, "onnxruntime": 5000, "pytorch": 3000, "dp_python": 1000,
          "bonmin": 60, **(counts or {})}
-    manifest = read_manifest(model_dir)  # a damaged folder fails here, before any build
+    # a damaged folder fails here, before any build: every file's hash, then model.pt's
+    # contents (a file rehashed after damage has a valid hash)
+    manifest = read_manifest(model_dir)
+    net = load_net(model_dir)
     model_cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
                                  model_dir)
     if cfg is not None:
@@ -124,7 +128,6 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
         m[f"dp_{key}"] = cross_entry(builds["dp", target], prefix, target, len(speed),
                                      f"{prefix}_step")
 
-    net = load_net(model_dir)
     x = window_features(speed, accel, gears, net.spec)
     log(f"ctypes ({n['ctypes']} calls)")
     m["ctypes"] = methods.bench_ctypes(host / f"lib{prefix}_controller.so", speed, accel, gears,

@@ -15,11 +15,10 @@ import onnx
 from ..bench.windows import sample_windows
 from ..config import Config, config_from_dict
 from ..errors import EcogearError
-from ..nn.artifacts import load_onnx
-from ..nn.controller import shielded_argmax, with_margin
-from ..nn.export import weights_digest
+from ..nn.decision import shielded_argmax, with_margin
 from ..nn.features import window_features
-from ..nn.model import NetSpec
+from ..nn.manifest import load_onnx, weights_digest
+from ..nn.spec import NetSpec
 from ..vehicle import Vehicle
 from .context import (
     GOLDEN_WINDOWS,

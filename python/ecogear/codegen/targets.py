@@ -58,11 +58,12 @@ TARGETS: dict[str, Target] = {t.name: t for t in (
            "aarch64-linux-gnu-gcc", "aarch64-linux-gnu-", "-mcpu=cortex-a53",
            ("qemu-aarch64", "-cpu", "cortex-a53"), "aarch64-cortex-a53.cmake",
            processor="aarch64", clang_triple="aarch64-linux-gnu"),
+    # -DECOGEAR_FPV5: the FPU is FPv5 (VMINNM), which GCC does not say (ecogear_kernels.h).
     # Bare metal under qemu's MPS2-AN500 board (Cortex-M7; 4 MiB SSRAM at 0 for code, 4 MiB
     # at 0x20000000 for data), newlib with semihosting (rdimon) for the test programs' I/O.
     Target("cortex-m7", "ARM Cortex-M7, single-precision FPU, bare metal (NXP S32K3 class)",
            "arm-none-eabi-gcc", "arm-none-eabi-",
-           "-mcpu=cortex-m7 -mfpu=fpv5-sp-d16 -mfloat-abi=hard -mthumb",
+           "-mcpu=cortex-m7 -mfpu=fpv5-sp-d16 -mfloat-abi=hard -mthumb -DECOGEAR_FPV5",
            ("qemu-system-arm", "-M", "mps2-an500", "-cpu", "cortex-m7", "-nographic",
             "-monitor", "none"), "cortex-m7.cmake", system="Generic", processor="arm",
            clang_triple="thumbv7em-none-eabihf", bare_metal=True),

@@ -20,7 +20,7 @@ import torch
 
 from ..problem import Costs, CycleProblem, Window
 from ..sim import simulate
-from .controller import shielded_argmax, with_margin
+from .decision import shielded_argmax, with_margin
 from .features import window_features
 from .model import GearNet
 

@@ -5,8 +5,6 @@ the graph takes raw physical inputs. Opset pinned, no local functions."""
 
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 import onnx
 import torch
@@ -32,15 +30,6 @@ def folded_layers(net: GearNet) -> list[tuple[np.ndarray, np.ndarray]]:
                 b = b - w @ mean
             out.append((w.astype(np.float32), b.astype(np.float32)))
     return out
-
-
-def weights_digest(layers: list[tuple[np.ndarray, np.ndarray]], k: float) -> str:
-    h = hashlib.sha256()
-    for w, b in layers:
-        h.update(np.ascontiguousarray(w, dtype="<f4").tobytes())
-        h.update(np.ascontiguousarray(b, dtype="<f4").tobytes())
-    h.update(np.float32(k).tobytes())
-    return h.hexdigest()
 
 
 def to_onnx(net: GearNet) -> onnx.ModelProto:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..problem import Window
-from .model import NetSpec
+from .spec import NetSpec
 
 
 def window_features(

@@ -30,8 +30,9 @@ from .controller import NNController
 from .data import WindowSet, training_problems, training_windows
 from .features import window_features
 from .loss import binary_penalty, relaxed_objective, training_costs
-from .model import GearNet, NetSpec
+from .model import GearNet
 from .rollout import RolloutData, rollout_data, rollout_loss
+from .spec import NetSpec
 
 
 def round_125(x: float) -> float:
