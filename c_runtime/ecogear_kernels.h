@@ -29,7 +29,6 @@
 
 #include <stdbool.h>
 #include <stdint.h>
-#include <string.h> /* memcpy: a float's bits (the M-profile input guard), one load */
 #if defined(__FP_FAST_FMAF)
 #include <math.h> /* fmaf: one instruction (the portable kernels' multiply-add, below) */
 #endif
@@ -461,50 +460,106 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
 #define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 1)
 #define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 0)
 #elif ECOGEAR_USE_MVFP
-/* One input X (a register of s24-s31) times the 16 weights at [w] (two VLDM of 8, w advanced)
- * into the accumulators s0-s15, fused (VFMA), each output in input order as the portable
- * path; SKIP: the assembly that passes the other half of a 32-wide block. */
-#define ECOGEAR_MV_IN(X, SKIP)                                                                \
+/* One input (register sR of s24-s31) times the 16 weights at [w] (two VLDM of 8, w advanced,
+ * then past the other half of a 32-wide block: skip bytes) into the accumulators s0-s15,
+ * fused (VFMA), each output in input order as the portable path. One macro per register:
+ * MISRA C 20.7 forbids pasting a macro parameter into the assembly text. */
+#define ECOGEAR_MV_IN_S24                                                                     \
     "vldmia %[w]!, {s16-s23}\n\t"                                                             \
-    "vfma.f32 s0, s16, " X "\n\tvfma.f32 s1, s17, " X "\n\t"                                   \
-    "vfma.f32 s2, s18, " X "\n\tvfma.f32 s3, s19, " X "\n\t"                                   \
-    "vfma.f32 s4, s20, " X "\n\tvfma.f32 s5, s21, " X "\n\t"                                   \
-    "vfma.f32 s6, s22, " X "\n\tvfma.f32 s7, s23, " X "\n\t"                                   \
+    "vfma.f32 s0, s16, s24\n\tvfma.f32 s1, s17, s24\n\t"                                      \
+    "vfma.f32 s2, s18, s24\n\tvfma.f32 s3, s19, s24\n\t"                                      \
+    "vfma.f32 s4, s20, s24\n\tvfma.f32 s5, s21, s24\n\t"                                      \
+    "vfma.f32 s6, s22, s24\n\tvfma.f32 s7, s23, s24\n\t"                                      \
     "vldmia %[w]!, {s16-s23}\n\t"                                                             \
-    "vfma.f32 s8, s16, " X "\n\tvfma.f32 s9, s17, " X "\n\t"                                   \
-    "vfma.f32 s10, s18, " X "\n\tvfma.f32 s11, s19, " X "\n\t"                                 \
-    "vfma.f32 s12, s20, " X "\n\tvfma.f32 s13, s21, " X "\n\t"                                 \
-    "vfma.f32 s14, s22, " X "\n\tvfma.f32 s15, s23, " X "\n\t" SKIP
-/* y[0..16) = init[0..16) + the 16 outputs' weights at *w times x[0..n): eight inputs per
- * VLDM and loop pass, then one at a time; *w advanced. SKIP as above. init may be y. */
-#define ECOGEAR_MV_HALF(SKIP)                                                                 \
-    __asm__ volatile("vldmia %[b], {s0-s15}\n\t"                                              \
-                     "cmp %[n8], #0\n\t"                                                      \
-                     "beq 2f\n"                                                               \
-                     "1:\n\t"                                                                 \
-                     "vldmia %[x]!, {s24-s31}\n\t"                                            \
-                     ECOGEAR_MV_IN("s24", SKIP) ECOGEAR_MV_IN("s25", SKIP)                    \
-                     ECOGEAR_MV_IN("s26", SKIP) ECOGEAR_MV_IN("s27", SKIP)                    \
-                     ECOGEAR_MV_IN("s28", SKIP) ECOGEAR_MV_IN("s29", SKIP)                    \
-                     ECOGEAR_MV_IN("s30", SKIP) ECOGEAR_MV_IN("s31", SKIP)                    \
-                     "subs %[n8], %[n8], #1\n\t"                                              \
-                     "bne 1b\n"                                                               \
-                     "2:\n\t"                                                                 \
-                     "cmp %[n1], #0\n\t"                                                      \
-                     "beq 4f\n"                                                               \
-                     "3:\n\t"                                                                 \
-                     "vldmia %[x]!, {s24}\n\t"                                                \
-                     ECOGEAR_MV_IN("s24", SKIP)                                               \
-                     "subs %[n1], %[n1], #1\n\t"                                              \
-                     "bne 3b\n"                                                               \
-                     "4:\n\t"                                                                 \
-                     "vstmia %[y], {s0-s15}"                                                  \
-                     : [w] "+r"(wp), [x] "+r"(xp), [n8] "+r"(n8), [n1] "+r"(n1)               \
-                     : [b] "r"(init), [y] "r"(y)                                              \
-                     : "s0", "s1", "s2", "s3", "s4", "s5", "s6", "s7", "s8", "s9", "s10",     \
-                       "s11", "s12", "s13", "s14", "s15", "s16", "s17", "s18", "s19", "s20",  \
-                       "s21", "s22", "s23", "s24", "s25", "s26", "s27", "s28", "s29", "s30",  \
-                       "s31", "cc", "memory")
+    "vfma.f32 s8, s16, s24\n\tvfma.f32 s9, s17, s24\n\t"                                      \
+    "vfma.f32 s10, s18, s24\n\tvfma.f32 s11, s19, s24\n\t"                                    \
+    "vfma.f32 s12, s20, s24\n\tvfma.f32 s13, s21, s24\n\t"                                    \
+    "vfma.f32 s14, s22, s24\n\tvfma.f32 s15, s23, s24\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
+#define ECOGEAR_MV_IN_S25                                                                     \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, s25\n\tvfma.f32 s1, s17, s25\n\t"                                      \
+    "vfma.f32 s2, s18, s25\n\tvfma.f32 s3, s19, s25\n\t"                                      \
+    "vfma.f32 s4, s20, s25\n\tvfma.f32 s5, s21, s25\n\t"                                      \
+    "vfma.f32 s6, s22, s25\n\tvfma.f32 s7, s23, s25\n\t"                                      \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, s25\n\tvfma.f32 s9, s17, s25\n\t"                                      \
+    "vfma.f32 s10, s18, s25\n\tvfma.f32 s11, s19, s25\n\t"                                    \
+    "vfma.f32 s12, s20, s25\n\tvfma.f32 s13, s21, s25\n\t"                                    \
+    "vfma.f32 s14, s22, s25\n\tvfma.f32 s15, s23, s25\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
+#define ECOGEAR_MV_IN_S26                                                                     \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, s26\n\tvfma.f32 s1, s17, s26\n\t"                                      \
+    "vfma.f32 s2, s18, s26\n\tvfma.f32 s3, s19, s26\n\t"                                      \
+    "vfma.f32 s4, s20, s26\n\tvfma.f32 s5, s21, s26\n\t"                                      \
+    "vfma.f32 s6, s22, s26\n\tvfma.f32 s7, s23, s26\n\t"                                      \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, s26\n\tvfma.f32 s9, s17, s26\n\t"                                      \
+    "vfma.f32 s10, s18, s26\n\tvfma.f32 s11, s19, s26\n\t"                                    \
+    "vfma.f32 s12, s20, s26\n\tvfma.f32 s13, s21, s26\n\t"                                    \
+    "vfma.f32 s14, s22, s26\n\tvfma.f32 s15, s23, s26\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
+#define ECOGEAR_MV_IN_S27                                                                     \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, s27\n\tvfma.f32 s1, s17, s27\n\t"                                      \
+    "vfma.f32 s2, s18, s27\n\tvfma.f32 s3, s19, s27\n\t"                                      \
+    "vfma.f32 s4, s20, s27\n\tvfma.f32 s5, s21, s27\n\t"                                      \
+    "vfma.f32 s6, s22, s27\n\tvfma.f32 s7, s23, s27\n\t"                                      \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, s27\n\tvfma.f32 s9, s17, s27\n\t"                                      \
+    "vfma.f32 s10, s18, s27\n\tvfma.f32 s11, s19, s27\n\t"                                    \
+    "vfma.f32 s12, s20, s27\n\tvfma.f32 s13, s21, s27\n\t"                                    \
+    "vfma.f32 s14, s22, s27\n\tvfma.f32 s15, s23, s27\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
+#define ECOGEAR_MV_IN_S28                                                                     \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, s28\n\tvfma.f32 s1, s17, s28\n\t"                                      \
+    "vfma.f32 s2, s18, s28\n\tvfma.f32 s3, s19, s28\n\t"                                      \
+    "vfma.f32 s4, s20, s28\n\tvfma.f32 s5, s21, s28\n\t"                                      \
+    "vfma.f32 s6, s22, s28\n\tvfma.f32 s7, s23, s28\n\t"                                      \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, s28\n\tvfma.f32 s9, s17, s28\n\t"                                      \
+    "vfma.f32 s10, s18, s28\n\tvfma.f32 s11, s19, s28\n\t"                                    \
+    "vfma.f32 s12, s20, s28\n\tvfma.f32 s13, s21, s28\n\t"                                    \
+    "vfma.f32 s14, s22, s28\n\tvfma.f32 s15, s23, s28\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
+#define ECOGEAR_MV_IN_S29                                                                     \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, s29\n\tvfma.f32 s1, s17, s29\n\t"                                      \
+    "vfma.f32 s2, s18, s29\n\tvfma.f32 s3, s19, s29\n\t"                                      \
+    "vfma.f32 s4, s20, s29\n\tvfma.f32 s5, s21, s29\n\t"                                      \
+    "vfma.f32 s6, s22, s29\n\tvfma.f32 s7, s23, s29\n\t"                                      \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, s29\n\tvfma.f32 s9, s17, s29\n\t"                                      \
+    "vfma.f32 s10, s18, s29\n\tvfma.f32 s11, s19, s29\n\t"                                    \
+    "vfma.f32 s12, s20, s29\n\tvfma.f32 s13, s21, s29\n\t"                                    \
+    "vfma.f32 s14, s22, s29\n\tvfma.f32 s15, s23, s29\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
+#define ECOGEAR_MV_IN_S30                                                                     \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, s30\n\tvfma.f32 s1, s17, s30\n\t"                                      \
+    "vfma.f32 s2, s18, s30\n\tvfma.f32 s3, s19, s30\n\t"                                      \
+    "vfma.f32 s4, s20, s30\n\tvfma.f32 s5, s21, s30\n\t"                                      \
+    "vfma.f32 s6, s22, s30\n\tvfma.f32 s7, s23, s30\n\t"                                      \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, s30\n\tvfma.f32 s9, s17, s30\n\t"                                      \
+    "vfma.f32 s10, s18, s30\n\tvfma.f32 s11, s19, s30\n\t"                                    \
+    "vfma.f32 s12, s20, s30\n\tvfma.f32 s13, s21, s30\n\t"                                    \
+    "vfma.f32 s14, s22, s30\n\tvfma.f32 s15, s23, s30\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
+#define ECOGEAR_MV_IN_S31                                                                     \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s0, s16, s31\n\tvfma.f32 s1, s17, s31\n\t"                                      \
+    "vfma.f32 s2, s18, s31\n\tvfma.f32 s3, s19, s31\n\t"                                      \
+    "vfma.f32 s4, s20, s31\n\tvfma.f32 s5, s21, s31\n\t"                                      \
+    "vfma.f32 s6, s22, s31\n\tvfma.f32 s7, s23, s31\n\t"                                      \
+    "vldmia %[w]!, {s16-s23}\n\t"                                                             \
+    "vfma.f32 s8, s16, s31\n\tvfma.f32 s9, s17, s31\n\t"                                      \
+    "vfma.f32 s10, s18, s31\n\tvfma.f32 s11, s19, s31\n\t"                                    \
+    "vfma.f32 s12, s20, s31\n\tvfma.f32 s13, s21, s31\n\t"                                    \
+    "vfma.f32 s14, s22, s31\n\tvfma.f32 s15, s23, s31\n\t"                                    \
+    "add %[w], %[w], %[skip]\n\t"
 
 /* Sixteen outputs (half of a 32-wide block if wide, else a 16-wide block) over one input
  * segment. */
@@ -514,11 +569,37 @@ ECOGEAR_HOT_INLINE void ecogear_rt_half_mvfp(const float **w, const float *init,
     const float *wp = *w;
     const float *xp = x;
     int32_t n8 = n / 8, n1 = n % 8;
+    int32_t skip = 0; /* bytes of the other half of a 32-wide block, per input */
     if (wide != 0) {
-        ECOGEAR_MV_HALF("add %[w], %[w], #64\n\t");
-    } else {
-        ECOGEAR_MV_HALF("");
+        skip = 64;
     }
+    /* y[0..16) = init[0..16) + the weights times x[0..n): eight inputs per VLDM and loop
+     * pass, then one at a time; init may be y */
+    __asm__ volatile("vldmia %[b], {s0-s15}\n\t"
+                     "cmp %[n8], #0\n\t"
+                     "beq 2f\n"
+                     "1:\n\t"
+                     "vldmia %[x]!, {s24-s31}\n\t"
+                     ECOGEAR_MV_IN_S24 ECOGEAR_MV_IN_S25 ECOGEAR_MV_IN_S26 ECOGEAR_MV_IN_S27
+                     ECOGEAR_MV_IN_S28 ECOGEAR_MV_IN_S29 ECOGEAR_MV_IN_S30 ECOGEAR_MV_IN_S31
+                     "subs %[n8], %[n8], #1\n\t"
+                     "bne 1b\n"
+                     "2:\n\t"
+                     "cmp %[n1], #0\n\t"
+                     "beq 4f\n"
+                     "3:\n\t"
+                     "vldmia %[x]!, {s24}\n\t"
+                     ECOGEAR_MV_IN_S24
+                     "subs %[n1], %[n1], #1\n\t"
+                     "bne 3b\n"
+                     "4:\n\t"
+                     "vstmia %[y], {s0-s15}"
+                     : [w] "+r"(wp), [x] "+r"(xp), [n8] "+r"(n8), [n1] "+r"(n1)
+                     : [b] "r"(init), [y] "r"(y), [skip] "r"(skip)
+                     : "s0", "s1", "s2", "s3", "s4", "s5", "s6", "s7", "s8", "s9", "s10",
+                       "s11", "s12", "s13", "s14", "s15", "s16", "s17", "s18", "s19", "s20",
+                       "s21", "s22", "s23", "s24", "s25", "s26", "s27", "s28", "s29", "s30",
+                       "s31", "cc", "memory");
     *w = wp;
 }
 
@@ -624,23 +705,107 @@ ECOGEAR_HOT_INLINE void ecogear_rt_dense(const float *w, const float *b, const f
 }
 
 #if ECOGEAR_MVFP_TANH
-/* tanh of X in place, ecogear_rt_tanhf's Horner scheme fused (VFMA), the p and q chains
- * interleaved: the coefficients (s0-s10) are reloaded by one VLDM for each input, since VFMA
+/* tanh of sR in place (a macro per register, as ECOGEAR_MV_IN_SR): ecogear_rt_tanhf's Horner
+ * scheme fused (VFMA), the p and q chains interleaved. The coefficients (s0-s10) are reloaded by one VLDM for each input, since VFMA
  * overwrites its addend; the clamps stay in s11 and s12. VMINNM/VMAXNM clamp as the ternaries
  * do, but for NaN, which they map to the clamp (+-1 out): no NaN reaches a hidden layer, as
  * the guard refuses non-finite inputs and the weights are finite. */
-#define ECOGEAR_MV_TANH(X)                                                                    \
+#define ECOGEAR_MV_TANH_S16                                                                   \
     "vldmia %[k], {s0-s10}\n\t"                                                               \
-    "vminnm.f32 s14, " X ", s11\n\t"                                                          \
+    "vminnm.f32 s14, s16, s11\n\t"                                                            \
     "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
     "vmul.f32 s13, s14, s14\n\t"                                                              \
-    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                         \
-    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                         \
-    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                        \
-    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                         \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
     "vfma.f32 s6, s5, s13\n\t"                                                                \
     "vmul.f32 s6, s6, s14\n\t"                                                                \
-    "vdiv.f32 " X ", s6, s10\n\t"
+    "vdiv.f32 s16, s6, s10\n\t"
+#define ECOGEAR_MV_TANH_S17                                                                   \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, s17, s11\n\t"                                                            \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 s17, s6, s10\n\t"
+#define ECOGEAR_MV_TANH_S18                                                                   \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, s18, s11\n\t"                                                            \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 s18, s6, s10\n\t"
+#define ECOGEAR_MV_TANH_S19                                                                   \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, s19, s11\n\t"                                                            \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 s19, s6, s10\n\t"
+#define ECOGEAR_MV_TANH_S20                                                                   \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, s20, s11\n\t"                                                            \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 s20, s6, s10\n\t"
+#define ECOGEAR_MV_TANH_S21                                                                   \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, s21, s11\n\t"                                                            \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 s21, s6, s10\n\t"
+#define ECOGEAR_MV_TANH_S22                                                                   \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, s22, s11\n\t"                                                            \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 s22, s6, s10\n\t"
+#define ECOGEAR_MV_TANH_S23                                                                   \
+    "vldmia %[k], {s0-s10}\n\t"                                                               \
+    "vminnm.f32 s14, s23, s11\n\t"                                                            \
+    "vmaxnm.f32 s14, s14, s12\n\t"                                                            \
+    "vmul.f32 s13, s14, s14\n\t"                                                              \
+    "vfma.f32 s1, s0, s13\n\tvfma.f32 s8, s7, s13\n\t"                                        \
+    "vfma.f32 s2, s1, s13\n\tvfma.f32 s9, s8, s13\n\t"                                        \
+    "vfma.f32 s3, s2, s13\n\tvfma.f32 s10, s9, s13\n\t"                                       \
+    "vfma.f32 s4, s3, s13\n\tvfma.f32 s5, s4, s13\n\t"                                        \
+    "vfma.f32 s6, s5, s13\n\t"                                                                \
+    "vmul.f32 s6, s6, s14\n\t"                                                                \
+    "vdiv.f32 s23, s6, s10\n\t"
 #endif
 
 /* y = tanh(y) in place, n a multiple of 16. */
@@ -660,7 +825,7 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
                                 ECOGEAR_TANH_B2,  ECOGEAR_TANH_B6, ECOGEAR_TANH_CLAMP,
                                 -ECOGEAR_TANH_CLAMP};
     float *yp = y;
-    int64_t n8 = n / 8;
+    int64_t n8 = (int64_t)n / 8;
     (void)i;
     __asm__ volatile(
         "ldp q4, q5, [%[k], #32]\n\t"
@@ -739,9 +904,9 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
     __asm__ volatile("vldmia %[k], {s0-s12}\n"
                      "1:\n\t"
                      "vldmia %[y], {s16-s23}\n\t"
-                     ECOGEAR_MV_TANH("s16") ECOGEAR_MV_TANH("s17") ECOGEAR_MV_TANH("s18")
-                     ECOGEAR_MV_TANH("s19") ECOGEAR_MV_TANH("s20") ECOGEAR_MV_TANH("s21")
-                     ECOGEAR_MV_TANH("s22") ECOGEAR_MV_TANH("s23")
+                     ECOGEAR_MV_TANH_S16 ECOGEAR_MV_TANH_S17 ECOGEAR_MV_TANH_S18
+                     ECOGEAR_MV_TANH_S19 ECOGEAR_MV_TANH_S20 ECOGEAR_MV_TANH_S21
+                     ECOGEAR_MV_TANH_S22 ECOGEAR_MV_TANH_S23
                      "vstmia %[y]!, {s16-s23}\n\t"
                      "subs %[n8], %[n8], #1\n\t"
                      "bne 1b"
@@ -901,8 +1066,7 @@ static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, 
  * NaN fails. NEON compares the bit patterns as integers: GCC 12 lowers NEON float compares
  * to scalar VFP code unless unsafe float optimisations are on. For non-negative floats the
  * order of the bits is the order of the values and NaNs sort above +Inf; -0.0 (0x80000000)
- * counts as 0. The M-profile path compares the same bit patterns in core registers. top and
- * amax are non-negative and finite. */
+ * counts as 0. */
 static inline bool ecogear_rt_inputs_ok(const float *speed, const float *accel, int32_t n,
                                         float top, float amax)
 {
@@ -925,23 +1089,6 @@ static inline bool ecogear_rt_inputs_ok(const float *speed, const float *accel, 
     }
     r = vpmin_u32(vget_low_u32(m), vget_high_u32(m));
     ok = vget_lane_u32(vpmin_u32(r, r), 0) != 0u;
-#endif
-#if ECOGEAR_USE_MVFP
-    {
-        /* The same bit-pattern comparisons in the core registers, no branch per element: a
-         * float compare costs VCMP, VMRS and a branch each on the M-profile FPU. */
-        uint32_t ut, ua, bad = 0u;
-        (void)memcpy(&ut, &top, sizeof ut);
-        (void)memcpy(&ua, &amax, sizeof ua);
-        for (; k < n; ++k) {
-            uint32_t us, uc;
-            (void)memcpy(&us, &speed[k], sizeof us);
-            (void)memcpy(&uc, &accel[k], sizeof uc);
-            bad |= ((us > ut) && (us != 0x80000000u)) ? 1u : 0u;
-            bad |= ((uc & 0x7fffffffu) > ua) ? 1u : 0u;
-        }
-        ok = ok && (bad == 0u);
-    }
 #endif
     for (; k < n; ++k) {
         if (!((speed[k] >= 0.0f) && (speed[k] <= top) && (accel[k] >= -amax) &&

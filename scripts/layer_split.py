@@ -35,16 +35,22 @@ ORDER = ["dense", "tanh", "output", "guard", "shield", "rest"]
 CALLS = (16, 48)
 
 
+def _run(cmd: list[str], **kw) -> None:
+    r = subprocess.run(cmd, capture_output=True, text=True, **kw)
+    if r.returncode != 0:
+        sys.exit(f"{' '.join(cmd)} failed: {(r.stderr or r.stdout).strip()[-300:]}")
+
+
 def build_g(gen: Path, target: str) -> Path:
     t = TARGETS[target]
+    gen = gen.resolve()
     b = gen / "build-g"
     cmd = ["cmake", "-S", str(gen), "-B", str(b), "-DCMAKE_BUILD_TYPE=Release"]
     if t.toolchain:
         cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={gen / 'cmake' / t.toolchain}")
     env = dict(os.environ, CFLAGS="-g")
-    subprocess.run(cmd, check=True, capture_output=True, env=env)
-    subprocess.run(["cmake", "--build", str(b), "--target", "ecogear_bench"], check=True,
-                   capture_output=True, env=env)
+    _run(cmd, env=env)
+    _run(["cmake", "--build", str(b), "--target", "ecogear_bench"], env=env)
     return b / "ecogear_bench"
 
 

@@ -18,7 +18,9 @@ CONFIGS = {
     "arm": ["-D__GNUC__", "-D__arm__", "-D__ARM_NEON"],
     "aarch64": ["-D__GNUC__", "-D__aarch64__", "-D__ARM_NEON"],
     "portable": ["-DECOGEAR_PORTABLE"],
-    "cortex-m7": ["-D__GNUC__", "-D__arm__", "-D__ARM_FP=4", "-D__FP_FAST_FMAF"],
+    "cortex-m7": ["-D__GNUC__", "-D__arm__", "-D__ARM_FP=4", "-D__FP_FAST_FMAF",
+                  "-D__ARM_ARCH=7", "-D__ARM_ARCH_PROFILE=77", "-D__ARM_FEATURE_FMA=1",
+                  "-D__thumb2__", "-DECOGEAR_FPV5"],
 }
 
 # MISRA C:2012 (with Amendment 1) rules whose category is advisory; every other rule is

@@ -284,8 +284,10 @@ def test_instruction_count_barely_varies_over_every_window(host, target, windows
     path, n = windows_file
     cross = request.getfixturevalue(TARGETS[target].key)
     _, a = _gears_programs(host, cross, tmp_path, target)
-    stride = {"arm": 1, "aarch64": 3, "cortex-m7": 25}[target]  # for CI time: the M7 takes
-    if stride > 1:  # 18,600 instructions a call; the A53 the same code shape as the A15
+    # for CI time, every 2nd window on the A15, every 3rd on the A53 (the same code shape)
+    # and every 10th on the M7 (three times the A15's instructions per call)
+    stride = {"arm": 2, "aarch64": 3, "cortex-m7": 10}[target]
+    if stride > 1:
         lines = path.read_text().splitlines(keepends=True)[::stride]
         path, n = tmp_path / f"every{stride}.txt", len(lines)
         path.write_text("".join(lines))
