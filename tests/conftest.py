@@ -25,6 +25,45 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.slow)
 
 
+# The exhaustive tanh sweep (about 3 min of CPU) runs in a background process from the start
+# of a session that selects its test, at low priority: most of the suite waits on one
+# subprocess at a time, so the other core is mostly idle.
+_SWEEP_TEST = "test_tanh.py::test_tanh_exhaustive_error_bound"
+_SWEEP = pytest.StashKey[tuple]()
+
+
+def pytest_collection_finish(session):
+    if not any(item.nodeid.endswith(_SWEEP_TEST) for item in session.items):
+        return
+    import os
+    import tempfile
+
+    out = Path(tempfile.mkdtemp(prefix="ecogear_tanh_")) / "sweep.json"
+    proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "tanh_exhaustive.py"),
+                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: os.nice(10))
+    session.config.stash[_SWEEP] = (proc, out)
+
+
+def tanh_sweep_result(config) -> dict:
+    """The background sweep's result (waits for it)."""
+    import json
+
+    proc, out = config.stash[_SWEEP]
+    log = proc.communicate(timeout=1800)[0].decode()
+    assert proc.returncode == 0, log[-3000:]
+    return json.loads(out.read_text())
+
+
+def pytest_unconfigure(config):
+    proc, out = config.stash.get(_SWEEP, (None, None))
+    if proc is not None:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        shutil.rmtree(out.parent, ignore_errors=True)
+
+
 # Programs only the slow lane may start; and a test outside it may not train or build,
 # in process or in a CLI subprocess (run_cli installs the same guard in the child).
 SLOW_PROGRAMS = {"cmake", "qemu-arm", "qemu-aarch64", "qemu-system-arm", "valgrind"}

@@ -1,10 +1,10 @@
 """The runtime tanh against the true tanh.
-- x86-64: the scalar path against torch.tanh on every float32 of [2^-12, 10) (1.3e8
-  inputs) and every 101st below 2^-12 (9.5e6; there tanh(x) rounds to x, and the Horner
-  scheme's subnormal products are ~50x slower on x86); on each negative one it must give
-  exactly minus the positive result; from 10.0 to inf it is exactly 1.0 (every 4096th
-  float32 checked), as torch.tanh; plus the special values. The SSE2 path must give
-  bit-identical results on every input checked.
+- x86-64: the scalar path, exhaustively against torch.tanh over every non-negative float32
+  below 10.0 (1.09e9 inputs; tests/tanh_exhaustive.py, in the background from the session's
+  start); on each negative one it must give exactly minus the positive result (so the bound
+  covers all 2.2e9 finite floats below 10 in magnitude); from 10.0 to inf it is exactly 1.0
+  (every 4096th float32 checked), as torch.tanh; plus the special values. The SSE2 path
+  must give bit-identical results on every non-negative one.
 - ARM: the NEON paths under qemu (AArch32 on a Cortex-A15 and AArch64 on a Cortex-A53:
   every 51st float32 of [0, 10) and their negatives, 4.3e7 inputs) and the Cortex-M7's
   assembly on qemu's MPS2 board (every 341st, 6.4e6), against double-precision tanh."""
@@ -47,94 +47,27 @@ def _lib(tmp_path):
     return lib, fp
 
 
-# One pass over float32 bit patterns [start, start + n) in C (ctypes releases the GIL, so two
-# threads check two chunks at once): the scalar path, the vector path (SSE2 on x86-64) on the
-# same inputs in blocks of 16, the scalar path on the negatives, and |y - ref| in double.
-CHECK_C = r"""
-#include <math.h>
-#include <stdint.h>
-#include <string.h>
-#include "ecogear_kernels.h"
-/* counts: [0] vector != scalar, [1] not exactly odd, [2] outside [0, 1] */
-void tanh_check(const float *x, const float *ref, long n, double *worst, long *worst_i,
-                long counts[3])
-{
-    long i, k;
-    float blk[16], ys[16];
-    for (i = 0; i < n; i += 16) {
-        const long m = n - i < 16 ? n - i : 16;
-        for (k = 0; k < 16; ++k) {
-            const float xi = x[i + (k < m ? k : 0)];
-            float yn, ymx;
-            blk[k] = xi;
-            ys[k] = ecogear_rt_tanhf(xi);
-            yn = ecogear_rt_tanhf(-xi);
-            ymx = -ys[k];
-            if (k < m) {
-                const double e = fabs((double)ys[k] - (double)ref[i + k]);
-                counts[1] += memcmp(&yn, &ymx, sizeof yn) != 0;
-                counts[2] += !(ys[k] >= 0.0f && ys[k] <= 1.0f);
-                if (e > *worst) {
-                    *worst = e;
-                    *worst_i = i + k;
-                }
-            }
-        }
-        ecogear_rt_tanh_inplace(blk, 16);
-        counts[0] += memcmp(blk, ys, (size_t)m * sizeof blk[0]) != 0;
-    }
-}
-"""
-
-
 @pytest.mark.slow
-def test_tanh_exhaustive_error_bound(tmp_path):
-    from concurrent.futures import ThreadPoolExecutor
+def test_tanh_exhaustive_error_bound(request, tmp_path):
+    """Every non-negative float32 below 10 (tests/tanh_exhaustive.py, started in the
+    background when the session began), then [10, inf] here."""
+    from .conftest import tanh_sweep_result
 
-    src = tmp_path / "check.c"
-    src.write_text(CHECK_C)
-    so = tmp_path / "check.so"
-    subprocess.run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", f"-I{runtime_dir()}",
-                    str(src), "-o", str(so)], check=True)
-    lib = ctypes.CDLL(str(so))
-    lib.tanh_check.restype = None
-    end = int(np.array(10.0, np.float32).view(np.uint32))
-    tiny = int(np.array(2.0 ** -12, np.float32).view(np.uint32))
-    chunk = 1 << 24
-    # every float32 of [2^-12, 10); below, where tanh(x) rounds to x, every 101st: there the
-    # Horner scheme's products are subnormal, which x86 takes ~50x longer over
-    spans = [(lo, min(lo + chunk * 101, tiny), 101) for lo in range(0, tiny, chunk * 101)]
-    spans += [(lo, min(lo + chunk, end), 1) for lo in range(tiny, end, chunk)]
-
-    def check(span: tuple[int, int, int]) -> tuple[float, float, list[int]]:
-        x = np.arange(*span, dtype=np.uint32).view(np.float32)
-        ref = torch.tanh(torch.from_numpy(x)).numpy()
-        worst, worst_i = ctypes.c_double(0.0), ctypes.c_long(0)
-        counts = (ctypes.c_long * 3)()
-        lib.tanh_check(x.ctypes.data_as(ctypes.c_void_p), ref.ctypes.data_as(ctypes.c_void_p),
-                       ctypes.c_long(len(x)), ctypes.byref(worst), ctypes.byref(worst_i),
-                       counts)
-        return worst.value, float(x[worst_i.value]), list(counts)
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # two chunks at a time, one core each
-    try:
-        with ThreadPoolExecutor(2) as pool:
-            results = list(pool.map(check, spans))
-    finally:
-        torch.set_num_threads(threads)
-    worst, worst_x, _ = max(results)
-    bad = np.sum([r[2] for r in results], axis=0)
-    print(f"tanh max abs error {worst:.3g} at x={worst_x!r}; vector/odd/range breaks {bad}")
-    assert bad.tolist() == [0, 0, 0]  # bit-identical vector path, exactly odd, in [0, 1]
-    assert worst <= MAX_ABS_ERROR
+    res = tanh_sweep_result(request.config)
+    print(f"tanh over {res['inputs']} inputs: max abs error {res['max_abs_error']:.3g} at "
+          f"x={res['at']!r}; vector/odd/range breaks {res['vector_differs']}/"
+          f"{res['not_odd']}/{res['out_of_range']}")
+    assert res["inputs"] > 1.09e9
+    assert (res["vector_differs"], res["not_odd"], res["out_of_range"]) == (0, 0, 0)
+    assert res["max_abs_error"] <= MAX_ABS_ERROR
     # [10, inf] (every 4096th float32, and inf) is 1.0 exactly, as torch.tanh gives
-    lib_, fp = _lib(tmp_path)
+    lib, fp = _lib(tmp_path)
+    end = int(np.array(10.0, np.float32).view(np.uint32))
     bits = np.arange(end, 0x7F800001, 4096, dtype=np.uint32)
     bits[-1] = 0x7F800000
     x = bits.view(np.float32)
     out = np.empty_like(x)
-    lib_.tanh_array(x.ctypes.data_as(fp), out.ctypes.data_as(fp), len(x))
+    lib.tanh_array(x.ctypes.data_as(fp), out.ctypes.data_as(fp), len(x))
     assert np.all(out == 1.0) and np.all(torch.tanh(torch.from_numpy(x)).numpy() == 1.0)
 
 
