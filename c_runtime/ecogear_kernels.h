@@ -184,11 +184,6 @@ static inline ecogear_rt_tanhq_k ecogear_rt_tanhq_consts(void)
                                 ECOGEAR_TANH_B4, ECOGEAR_TANH_B6, 0.0f};
     const float *kp = k;
     ecogear_rt_tanhq_k r;
-#if ECOGEAR_A64 && defined(__GNUC__)
-    /* Hide the values from the optimiser: GCC 12 otherwise folds every lane broadcast into a
-     * constant-pool vector, reloaded for each use (ADRP + LDR instead of one DUP). */
-    __asm__("" : "+r"(kp));
-#endif
     r.k0 = vld1q_f32(kp);
     r.k1 = vld1q_f32(kp + 4);
     r.k2 = vld1q_f32(kp + 8);
@@ -226,11 +221,6 @@ static inline float32x4_t ecogear_rt_tanhq_with(float32x4_t x, const ecogear_rt_
 #endif
 }
 
-static inline float32x4_t ecogear_rt_tanhq(float32x4_t x)
-{
-    const ecogear_rt_tanhq_k k = ecogear_rt_tanhq_consts();
-    return ecogear_rt_tanhq_with(x, &k);
-}
 #endif
 
 #if ECOGEAR_USE_NEON

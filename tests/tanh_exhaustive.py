@@ -1,7 +1,7 @@
 """The exhaustive x86 sweep of ecogear_rt_tanhf, run by test_tanh in a background process
-that conftest starts at the beginning of the session (at low priority, on the core the rest
-of the suite mostly leaves idle: it takes about 90 s of CPU on each of two threads, most of
-it for the tiny inputs whose subnormal intermediate products x86 computes slowly).
+that conftest starts at the beginning of the session (one thread at low priority, on the
+core the rest of the suite mostly leaves idle: about 3 minutes of CPU, most of it for the
+tiny inputs whose subnormal intermediate products x86 computes slowly).
 
     python tests/tanh_exhaustive.py OUT.json
 
@@ -14,7 +14,6 @@ import json
 import subprocess
 import sys
 import tempfile
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +21,9 @@ import torch
 
 from ecogear.resources import runtime_dir
 
-# One pass over the float32 values x[0..n) in C (ctypes releases the GIL, so two threads
-# check two chunks at once): the scalar path, the vector path (SSE2 on x86-64) on the same
-# inputs in blocks of 16, the scalar path on the negatives, and |y - ref| in double.
+# One pass over the float32 values x[0..n) in C: the scalar path, the vector path (SSE2 on
+# x86-64) on the same inputs in blocks of 16, the scalar path on the negatives, and
+# |y - ref| in double.
 CHECK_C = r"""
 #include <math.h>
 #include <stdint.h>
@@ -84,9 +83,8 @@ def sweep() -> dict:
                        counts)
         return worst.value, float(x[worst_i.value]), list(counts)
 
-    torch.set_num_threads(1)  # two chunks at a time, one thread each
-    with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(check, range(0, end, chunk)))
+    torch.set_num_threads(1)  # one core: the suite's other work keeps the rest
+    results = [check(start) for start in range(0, end, chunk)]
     worst, worst_x, _ = max(results)
     bad = np.sum([r[2] for r in results], axis=0).tolist()
     return {"inputs": end, "max_abs_error": worst, "at": worst_x,

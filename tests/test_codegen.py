@@ -6,6 +6,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -441,3 +442,13 @@ def test_c_string_literals_hold_any_text(tmp_path):
     out = subprocess.run([str(exe)], capture_output=True, check=True).stdout
     assert out.split(b"\0")[:-1] == [t.encode() for t in texts]
     assert json.loads(out.split(b"\0")[0].decode())["recorded_dir"] == 'C:\\logs\\"q"\n é'
+
+
+def test_the_generator_does_not_import_torch():
+    """ecogear-codegen reads model.onnx and the manifest only: its child processes (about 30
+    per suite run) do not pay torch's import."""
+    mods = "ecogear.cli, ecogear.codegen.generate, ecogear.codegen.nn, ecogear.codegen.dp, " \
+           "ecogear.codegen.output, ecogear.codegen.fmu"
+    r = subprocess.run([sys.executable, "-c", f"import sys, {mods}; print('torch' in sys.modules)"],
+                       capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "False"
