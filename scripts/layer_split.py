@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from ecogear.bench.native import _trace
-from ecogear.codegen.targets import TARGETS
+from ecogear.codegen.targets import CROSS, TARGETS
 
 # innermost-first: the first function of an instruction's inline chain that is named here
 # decides its part
@@ -103,7 +103,8 @@ def split(gen: Path, target: str) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bench", type=Path, default=Path("results/default/bench"))
-    ap.add_argument("--targets", nargs="+", default=["arm", "aarch64", "cortex-m7"])
+    ap.add_argument("--targets", nargs="+", default=list(CROSS), choices=CROSS,
+                    help="cross targets (the host has callgrind instead)")
     a = ap.parse_args()
     rows = []
     for target in a.targets:

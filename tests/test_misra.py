@@ -1,7 +1,7 @@
 """MISRA C:2012 with cppcheck's add-on over the generated sources and c_runtime/, the network
-and the DP routine, in the arm, aarch64, portable and bare-metal (Cortex-M7) configurations:
-no finding against a mandatory or required rule, and every advisory finding recorded in
-codegen/MISRA.md (and every record still used)."""
+(with and without --calibration) and the DP routine, in the arm, aarch64, portable and
+bare-metal (Cortex-M7) configurations: no finding against a mandatory or required rule, and
+every advisory finding recorded in codegen/MISRA.md (and every record still used)."""
 
 import re
 import subprocess
@@ -63,13 +63,27 @@ def findings(src: Path, files: list[str], config: str) -> list[tuple[str, str, s
 
 
 @pytest.fixture(scope="module")
-def all_findings(host, dp_builds):
-    out = {}
-    for kind, src, files in (("network", host, ["ecogear_controller.c", "ecogear_weights.c"]),
-                             ("dp", dp_builds["host"], ["ecogear_controller.c"])):
-        for config in CONFIGS:
-            out[kind, config] = findings(src, files, config)
-    return out
+def all_findings(host, dp_builds, trained_model, tmp_path_factory):
+    from .conftest import run_cli
+
+    cal = tmp_path_factory.mktemp("misra") / "cal"  # the network with run-time calibration
+    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host", "--out",
+                str(cal), "--calibration")
+    assert r.returncode == 0, r.stderr
+    from concurrent.futures import ThreadPoolExecutor
+
+    kinds = [("network", host, ["ecogear_controller.c", "ecogear_weights.c"]),
+             ("network --calibration", cal, ["ecogear_controller.c"]),
+             ("dp", dp_builds["host"], ["ecogear_controller.c"])]
+
+    def one_kind(kind):  # the configurations one after the other: cppcheck writes its dump
+        _, src, files = kind  # files beside the sources
+        return [findings(src, files, config) for config in CONFIGS]
+
+    with ThreadPoolExecutor(2) as pool:  # two folders at a time
+        found = list(pool.map(one_kind, kinds))
+    return {(kind[0], config): f for kind, fs in zip(kinds, found, strict=True)
+            for config, f in zip(CONFIGS, fs, strict=True)}
 
 
 def test_the_record_deviates_only_from_advisory_rules():

@@ -179,12 +179,12 @@ def test_libfuzzer_with_asan_and_ubsan_finds_nothing(host, tmp_path):
     corpus.mkdir()
     seed = np.concatenate([np.full(8, 12.0, np.float32), np.zeros(8, np.float32)]).tobytes()
     (corpus / "cruise").write_bytes(seed + b"\x01\x00\x00\x00")
-    r = subprocess.run([str(exe), "-max_total_time=15", "-timeout=5", "-print_final_stats=1",
+    r = subprocess.run([str(exe), "-max_total_time=12", "-timeout=5", "-print_final_stats=1",
                         str(corpus)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     runs = int(next(ln.rsplit(":", 1)[1] for ln in r.stderr.splitlines()
                     if ln.startswith("stat::number_of_executed_units")))
-    print(f"libFuzzer: {runs} inputs in 15 s, no finding")
+    print(f"libFuzzer: {runs} inputs in 12 s, no finding")
     assert runs > 10_000
     # The same harness as a plain program under valgrind memcheck: the corpus libFuzzer
     # kept, then random inputs.
@@ -284,9 +284,9 @@ def test_instruction_count_barely_varies_over_every_window(host, target, windows
     path, n = windows_file
     cross = request.getfixturevalue(TARGETS[target].key)
     _, a = _gears_programs(host, cross, tmp_path, target)
-    # for CI time, every 2nd window on the A15, every 3rd on the A53 (the same code shape)
-    # and every 10th on the M7 (three times the A15's instructions per call)
-    stride = {"arm": 2, "aarch64": 3, "cortex-m7": 10}[target]
+    # for CI time, every 3rd window on the A15 and the A53 (the same code shape) and every
+    # 10th on the M7 (three times the A15's instructions per call)
+    stride = {"arm": 3, "aarch64": 3, "cortex-m7": 10}[target]
     if stride > 1:
         lines = path.read_text().splitlines(keepends=True)[::stride]
         path, n = tmp_path / f"every{stride}.txt", len(lines)

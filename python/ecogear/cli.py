@@ -182,6 +182,14 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", metavar="OUT", required=True, help="output folder (replaced)")
     p.add_argument("--prefix", help="C symbol prefix (default: codegen.prefix of the config)")
     p.add_argument("--build", action="store_true", help="configure and build with CMake")
+    p.add_argument("--calibration", action="store_true",
+                   help="run-time calibration: the network reads its shift margin and the "
+                        "input guard's limits from PREFIX_calibration at every call (a "
+                        "section a calibration tool can write) instead of constants")
+    p.add_argument("--a2l", action="store_true",
+                   help="also write OUT/PREFIX.a2l (ASAM MCD-2 MC 1.7) for the target build's "
+                        "ECU task: its measurement and, with --calibration, the calibration "
+                        "(needs --build; addresses from the linked ELF)")
     args = p.parse_args(argv)
     if args.controller == "nn" and args.model is None:
         p.error("--controller nn needs --model DIR")
@@ -202,7 +210,9 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
         fmt = (args.target,) if args.target in FORMATS else ()
         res = generate(Path(args.model) if args.model else None, Path(args.out),
                        "host" if fmt else args.target, args.prefix, args.build, command,
-                       controller=args.controller, cfg=cfg, formats=fmt)
+                       controller=args.controller, cfg=cfg,
+                       formats=fmt + (("a2l",) if args.a2l else ()),
+                       calibration=args.calibration)
         state = "unchanged (inputs hash match)" if res["unchanged"] else "written"
         what = "DP MPC" if args.controller == "dp" else "network"
         print(f"{args.out}: {res['prefix']} controller ({what}) for {args.target}, {state}"

@@ -80,7 +80,7 @@ def physics_context(cfg: Config, vehicle: Vehicle, preview_desc: dict, n: int, g
         "version": __version__, "weights_hash": weights_hash,
         "config_hash": config_hash, "command": command,
         "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
-        "dt": dlit(pr.dt_s), "use_grade": False,
+        "dt": dlit(pr.dt_s), "use_grade": False, "calibration": False,
         "top_speed": lit(vehicle.top_speed_mps),
         # constants the Python model and the C step model share (one source: ecogear)
         "standstill": dlit(STANDSTILL_MPS), "limit_tol": dlit(LIMIT_TOL),

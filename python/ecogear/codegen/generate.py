@@ -15,23 +15,35 @@ from ..errors import EcogearError
 from .dp import render_dp
 from .nn import render
 from .output import write
+from .targets import TARGETS
 
 FORMATS = ("fmu",)  # written over a host build; `--target fmu` on the command line
 
 
 def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None, do_build: bool,
              command: str, bench_cycles: Sequence[str] | None = None, controller: str = "nn",
-             cfg: Config | None = None, formats: Sequence[str] = ()) -> dict:
+             cfg: Config | None = None, formats: Sequence[str] = (),
+             calibration: bool = False) -> dict:
     """Renders the network of model_dir (controller "nn") or the DP MPC of cfg ("dp") into
-    OUT, builds it for `target` if asked, and writes each of `formats` over it."""
+    OUT, builds it for `target` if asked, and writes each of `formats` over it (`a2l`: the
+    ASAM MCD-2 MC description of the target build's ECU task). calibration: the network
+    reads its margin and the guard's limits at run time (PREFIX_cal)."""
     if out.exists() and not out.is_dir():
         raise EcogearError(f"--out: {out} exists and is not a folder")
+    if "a2l" in formats and not do_build:
+        raise EcogearError("--a2l: needs --build (the addresses come from the linked ECU task)")
+    if "a2l" in formats and not TARGETS[target].cross:
+        raise EcogearError("--a2l: needs a cross target (the host build links the routine as a "
+                           "shared library, whose addresses are not fixed)")
     if controller == "dp":
         assert cfg is not None
+        if calibration:
+            raise EcogearError("--calibration: the DP routine has no run-time calibration yet "
+                               "(the network has)")
         files, stamp = render_dp(cfg, prefix, command, bench_cycles, formats)
     else:
         assert model_dir is not None
-        files, stamp = render(model_dir, prefix, command, bench_cycles, formats)
+        files, stamp = render(model_dir, prefix, command, bench_cycles, formats, calibration)
     stamp["target"] = target
     if formats:
         stamp["formats"] = list(formats)

@@ -145,10 +145,11 @@ def _golden(model: onnx.ModelProto, spec: NetSpec, vehicle: Vehicle, problems: l
 
 
 def render(model_dir: Path, prefix: str | None, command: str,
-           bench_cycles: Sequence[str] | None = None,
-           formats: Sequence[str] = ()) -> tuple[dict[str, str], dict]:
+           bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
+           calibration: bool = False) -> tuple[dict[str, str], dict]:
     """The generated files and their reuse stamp. bench_cycles: where the benchmark's
-    windows come from (default: the bundled cycles)."""
+    windows come from (default: the bundled cycles); calibration: the margin and the guard's
+    limits read at run time from PREFIX_calibration."""
     model, manifest = load_onnx(model_dir)
     cfg = with_prefix(config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
                                        model_dir), prefix)
@@ -160,6 +161,7 @@ def render(model_dir: Path, prefix: str | None, command: str,
                            f"weights in model.onnx ({digest[:12]})")
     vehicle = Vehicle(cfg)
     ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
+    ctx["calibration"] = calibration
     bench_cycles = list(bench_cycles or [cfg.cycle_path(c) for c in cfg.codegen.windows])
     problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
     net = manifest["network"]
@@ -168,8 +170,11 @@ def render(model_dir: Path, prefix: str | None, command: str,
     ctx.update(_golden(model, spec, vehicle, problems, ctx["N"], ctx["G"], ctx["margin"]))
     ctx.update(bench_context(bench_problems, problems))
     p = ctx["prefix"]
-    return render_files(ctx, formats), {"prefix": p, "controller": "nn",
-                               "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
-                               "weights_sha256": ctx["weights_hash"]}
+    stamp = {"prefix": p, "controller": "nn",
+             "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
+             "weights_sha256": ctx["weights_hash"]}
+    if calibration:
+        stamp["calibration"] = True
+    return render_files(ctx, formats), stamp
 
 

@@ -124,8 +124,13 @@ def write(out: Path, files: dict[str, str], stamp: dict, target: str, do_build: 
 
 
 def package(out: Path, formats: Sequence[str], prefix: str, with_binary: bool) -> None:
-    """Each output format over the generated files (and the host build, if there is one)."""
+    """Each output format over the generated files (and the build, if there is one)."""
     for fmt in formats:
+        if fmt == "a2l":
+            from .a2l import write_a2l
+
+            write_a2l(out, prefix)
+            continue
         from .fmu import package_fmu
 
         assert fmt == "fmu", fmt

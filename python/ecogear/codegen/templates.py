@@ -46,6 +46,8 @@ def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
     modelDescription.xml)."""
     env = _env()
     p = ctx["prefix"]
+    # an A2L's addresses and types are read from the ECU task's DWARF (-g changes no code)
+    ctx = {**ctx, "debug_info": "a2l" in formats}
     files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
     if "fmu" in formats:
         from .fmu import FMU_FILES, fmu_context
