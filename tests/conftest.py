@@ -107,6 +107,8 @@ def _fast_lane_guard(request, monkeypatch):
         pytest.fail(f"{test} trains or builds: mark it @pytest.mark.slow")
 
     monkeypatch.setattr(train, "train", stop)
+    # and what train() itself calls, for a test that imported train before the patch
+    monkeypatch.setattr(train, "_setup", stop)
     monkeypatch.setattr(output, "build", stop)
     for name in ("run", "Popen"):
         real = getattr(subprocess, name)

@@ -109,6 +109,7 @@ def test_windows_cover_every_gear(nedc_problem):
     assert ws.gear[:4].tolist() == [0, 1, 0, 1]
 
 
+@pytest.mark.slow
 def test_same_seed_same_weights():
     cfg = _short_cfg(epochs=3, preset="paper")
     a, b = train(cfg, show_progress=False).net, train(cfg, show_progress=False).net

@@ -191,6 +191,7 @@ def test_eco_map_hysteresis_and_debounce(truck):
     assert ctrl.decide(problem.true_window(0), worst, 1) == worst  # counting from 1 again
 
 
+@pytest.mark.slow  # a grid search and closed-loop runs on 12 gears
 def test_eco_map_tuning_beats_the_grid_points_it_passed_over(truck):
     """The tuned hysteresis has the least summed closed-loop objective on the training
     cycles of the grid: re-evaluating two other grid points in closed loop does not beat

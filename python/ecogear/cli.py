@@ -251,12 +251,14 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         import tempfile
 
         from .atomic import write_json, write_text
-        from .bench.run import run_bench
-        from .bench.table import format_bench
+        from .nn.manifest import read_manifest
 
         model = Path(args.model)
         if args.work and Path(args.work).exists() and not Path(args.work).is_dir():
             raise EcogearError(f"--work: {args.work} exists and is not a folder")
+        read_manifest(model)  # a missing or damaged folder fails before torch is imported
+        from .bench.run import run_bench
+        from .bench.table import format_bench
 
         def log(msg: str) -> None:
             print(f"== {msg}", flush=True)
