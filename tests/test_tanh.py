@@ -29,7 +29,7 @@ MAX_ABS_ERROR = 4.2e-7
 
 def _lib(tmp_path):
     src = tmp_path / "t.c"
-    src.write_text('#include <string.h>\n#include "ecogear_kernels.h"\n'
+    src.write_text('#include "ecogear_kernels.h"\n'
                    "void tanh_array(const float *x, float *y, long n)\n"
                    "{ long i; for (i = 0; i < n; ++i) y[i] = ecogear_rt_tanhf(x[i]); }\n")
     so = tmp_path / "t.so"
