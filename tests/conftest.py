@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # `pytest -m "not slow"`; CI runs everything.
 SLOW_FIXTURES = {"trained_model", "host", "arm", "aarch64", "cortex_m7", "decay_model",
                  "decay_host", "decay_arm", "grade_model", "grade_host", "grade_arm", "bench",
-                 "dp_builds", "dwell_dp", "fmu_out"}
+                 "dp_builds", "dwell_dp", "fmu_out", "arm_cal"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -266,6 +266,18 @@ def cortex_m7(trained_model, tmp_path_factory):
     """The same for the bare-metal Cortex-M7 (qemu's MPS2-AN500 board)."""
     _need_cross_tools()
     return _generate(trained_model, tmp_path_factory, "cortex-m7")
+
+
+@pytest.fixture(scope="session")
+def arm_cal(trained_model, tmp_path_factory):
+    """The trained model for the Cortex-A15 with run-time calibration, its A2L and its AUTOSAR
+    component (--calibration --a2l --autosar), built: the production ECU build's artefacts."""
+    _need_cross_tools()
+    out = tmp_path_factory.mktemp("gen") / "arm_cal"
+    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "arm", "--out",
+                str(out), "--build", "--calibration", "--a2l", "--autosar")
+    assert r.returncode == 0, r.stderr
+    return out
 
 
 def generate_dp(out: Path, target: str, *extra: str) -> Path:

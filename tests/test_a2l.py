@@ -179,13 +179,13 @@ def _addresses(text: str) -> dict[str, int]:
         text, re.S)}
 
 
-def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(trained_model,
+def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(arm_cal,
                                                                              tmp_path):
     from elftools.elf.elffile import ELFFile
 
     from ecogear.codegen.a2l import MEAS_SYMBOL, struct_fields
 
-    out = _gen(trained_model, tmp_path / "arm", "arm", "--calibration", "--a2l")
+    out = arm_cal  # --calibration --a2l (--autosar)
     a2l, elf = out / "ecogear.a2l", out / "build" / "ecogear_ecu_task"
     r = subprocess.run([str(A2LTOOL), "--check", str(a2l)], capture_output=True, text=True)
     assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr, r.stdout + r.stderr

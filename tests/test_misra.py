@@ -1,5 +1,6 @@
 """MISRA C:2012 with cppcheck's add-on over the generated sources and c_runtime/, the network
-(with and without --calibration) and the DP routine, in the arm, aarch64, portable and
+(with and without --calibration), the AUTOSAR runnable (over its test RTE's header) and the
+DP routine, in the arm, aarch64, portable and
 bare-metal (Cortex-M7) configurations: no finding against a mandatory or required rule, and
 every advisory finding recorded in codegen/MISRA.md (and every record still used)."""
 
@@ -46,8 +47,10 @@ def recorded_rules() -> dict[str, str]:
 
 
 def findings(src: Path, files: list[str], config: str) -> list[tuple[str, str, str]]:
+    rte = [f"-I{src / 'autosar' / 'test_rte'}"] if any("autosar/" in f for f in files) else []
     r = subprocess.run(["cppcheck", "--addon=misra", "--std=c99", "--platform=arm32-wchar_t4",
-                        "-q", f"-I{src}", f"-I{src / 'runtime'}", *CONFIGS[config], *files],
+                        "-q", f"-I{src}", f"-I{src / 'runtime'}", *rte, *CONFIGS[config],
+                        *files],
                        cwd=src, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     # every line cppcheck prints must be a MISRA finding (its source line and caret
@@ -66,14 +69,15 @@ def findings(src: Path, files: list[str], config: str) -> list[tuple[str, str, s
 def all_findings(host, dp_builds, trained_model, tmp_path_factory):
     from .conftest import run_cli
 
-    cal = tmp_path_factory.mktemp("misra") / "cal"  # the network with run-time calibration
+    # the network with run-time calibration, and its AUTOSAR component
+    cal = tmp_path_factory.mktemp("misra") / "cal"
     r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host", "--out",
-                str(cal), "--calibration")
+                str(cal), "--calibration", "--autosar")
     assert r.returncode == 0, r.stderr
     from concurrent.futures import ThreadPoolExecutor
 
     kinds = [("network", host, ["ecogear_controller.c", "ecogear_weights.c"]),
-             ("network --calibration", cal, ["ecogear_controller.c"]),
+             ("network --calibration", cal, ["ecogear_controller.c", "autosar/ecogear_swc.c"]),
              ("dp", dp_builds["host"], ["ecogear_controller.c"])]
 
     def one_kind(kind):  # the configurations one after the other: cppcheck writes its dump

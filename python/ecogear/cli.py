@@ -190,6 +190,10 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
                    help="also write OUT/PREFIX.a2l (ASAM MCD-2 MC 1.7) for the target build's "
                         "ECU task: its measurement and, with --calibration, the calibration "
                         "(needs --build; addresses from the linked ELF)")
+    p.add_argument("--autosar", action="store_true",
+                   help="also write OUT/autosar/: the routine as an AUTOSAR Classic software "
+                        "component (PREFIX_swc.arxml, AUTOSAR 4.3.0, checked in strict mode), "
+                        "its runnable PREFIX_swc.c and a test RTE that builds and tests it")
     args = p.parse_args(argv)
     if args.controller == "nn" and args.model is None:
         p.error("--controller nn needs --model DIR")
@@ -211,7 +215,8 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
         res = generate(Path(args.model) if args.model else None, Path(args.out),
                        "host" if fmt else args.target, args.prefix, args.build, command,
                        controller=args.controller, cfg=cfg,
-                       formats=fmt + (("a2l",) if args.a2l else ()),
+                       formats=fmt + (("a2l",) if args.a2l else ())
+                       + (("autosar",) if args.autosar else ()),
                        calibration=args.calibration)
         state = "unchanged (inputs hash match)" if res["unchanged"] else "written"
         what = "DP MPC" if args.controller == "dp" else "network"

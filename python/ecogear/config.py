@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import re
 import tomllib
 import types
 import typing
@@ -17,6 +18,22 @@ from pathlib import Path
 from typing import Any
 
 from .errors import EcogearError
+
+# The prefix names C symbols, the A2L's PROJECT and MODULE and the ARXML's packages and
+# short names: what all three accept. An AUTOSAR short name (its XSD's IDENTIFIER) is the
+# narrowest: a letter, then letters and digits with single underscores between them.
+PREFIX_PATTERN = re.compile(r"[A-Za-z](?:_?[A-Za-z0-9])*")
+PREFIX_MAX = 64  # with its longest suffix well inside an AUTOSAR short name's 128
+
+
+def prefix_problem(prefix: str) -> str | None:
+    """Why `prefix` cannot name the generated symbols and short names, or None if it can."""
+    if not PREFIX_PATTERN.fullmatch(prefix):
+        return (f"{prefix!r} is not a C identifier, A2L name and AUTOSAR short name (a letter, "
+                "then letters, digits and single underscores, not at the end)")
+    if len(prefix) > PREFIX_MAX:
+        return f"{prefix!r}: at most {PREFIX_MAX} characters"
+    return None
 
 
 def _pos(**kw: Any) -> Any:
@@ -396,8 +413,8 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
             f"{src}: vehicle.gear_ratios: must be in descending order (1st gear first), "
             f"got {list(cfg.vehicle.gear_ratios)}"
         )
-    if not cfg.codegen.prefix.isidentifier() or not cfg.codegen.prefix.isascii():
-        raise EcogearError(f"{src}: codegen.prefix: not a C identifier: {cfg.codegen.prefix!r}")
+    if (why := prefix_problem(cfg.codegen.prefix)) is not None:
+        raise EcogearError(f"{src}: codegen.prefix: {why}")
     if cfg.preview.model not in PREVIEW_MODELS:
         raise EcogearError(f"{src}: preview.model: unknown model {cfg.preview.model!r} "
                            f"(known: {', '.join(PREVIEW_MODELS)})")

@@ -138,8 +138,10 @@ def with_prefix(cfg: Config, prefix: str | None) -> Config:
         return cfg
     import dataclasses
 
-    if not prefix.isidentifier() or not prefix.isascii():
-        raise EcogearError(f"--prefix: not a C identifier: {prefix!r}")
+    from ..config import prefix_problem
+
+    if (why := prefix_problem(prefix)) is not None:
+        raise EcogearError(f"--prefix: {why}")
     return dataclasses.replace(cfg, codegen=dataclasses.replace(cfg.codegen, prefix=prefix))
 
 

@@ -126,6 +126,11 @@ def write(out: Path, files: dict[str, str], stamp: dict, target: str, do_build: 
 def package(out: Path, formats: Sequence[str], prefix: str, with_binary: bool) -> None:
     """Each output format over the generated files (and the build, if there is one)."""
     for fmt in formats:
+        if fmt == "autosar":  # rendered with the sources: checked before OUT is kept
+            from .autosar import check_arxml
+
+            check_arxml(out, prefix)
+            continue
         if fmt == "a2l":
             from .a2l import write_a2l
 

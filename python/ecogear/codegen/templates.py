@@ -43,17 +43,22 @@ def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
     """Every generated file from one template context: the controller's own, the shared
     ones, one CMake toolchain file per cross target (so one generated folder builds for any
     of them), the C runtime, and each output format's own files (the FMU's wrapper and
-    modelDescription.xml)."""
+    modelDescription.xml, the AUTOSAR component's ARXML, runnable and test RTE)."""
     env = _env()
     p = ctx["prefix"]
     # an A2L's addresses and types are read from the ECU task's DWARF (-g changes no code)
-    ctx = {**ctx, "debug_info": "a2l" in formats}
+    ctx = {**ctx, "debug_info": "a2l" in formats, "autosar": "autosar" in formats}
     files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
     if "fmu" in formats:
         from .fmu import FMU_FILES, fmu_context
 
         ctx = {**ctx, **fmu_context(ctx)}
         files.update(FMU_FILES)
+    if "autosar" in formats:
+        from .autosar import AUTOSAR_FILES, autosar_context
+
+        ctx = {**ctx, **autosar_context(ctx)}
+        files.update(AUTOSAR_FILES)
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in files.items()}
     for name in CROSS:
         t = TARGETS[name]

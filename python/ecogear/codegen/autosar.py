@@ -1,0 +1,170 @@
+"""The AUTOSAR output format (`--autosar`): the routine as an AUTOSAR Classic software
+component. OUT/autosar/ gets PREFIX_swc.arxml (AUTOSAR 4.3.0: the application component, its
+port interfaces and data types and, for a --calibration build, a parameter component that
+provides the calibration), PREFIX_platform_types.arxml (the platform types it refers to),
+PREFIX_swc.c (the runnable, Rte_Read/Rte_Write/Rte_Prm around the routine) and a test RTE
+(test_rte/: the Rte_PREFIX_swc.h an RTE generator would write, a double of the RTE behind it
+and a self-test), so the wrapper builds and runs without an AUTOSAR tool chain. The ARXML is
+loaded back in autosar-data's strict mode before OUT is written."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import EcogearError
+
+SCHEMA = "AUTOSAR_4_3_0"  # the schema the ARXML names and is checked against
+# the component's own templates -> generated files (beside the routine's)
+AUTOSAR_FILES = {"swc.arxml.j2": "autosar/{p}_swc.arxml",
+                 "platform_types.arxml.j2": "autosar/{p}_platform_types.arxml",
+                 "swc.c.j2": "autosar/{p}_swc.c",
+                 "rte_test.h.j2": "autosar/test_rte/Rte_{p}_swc.h",
+                 "rte_test.c.j2": "autosar/test_rte/{p}_rte_test.c",
+                 "swc_test.c.j2": "autosar/test_rte/{p}_swc_test.c"}
+ARXML = ("{p}_swc.arxml", "{p}_platform_types.arxml")
+PLATFORM = "/AUTOSAR_Platform/ImplementationDataTypes"
+# (name, bits, encoding, C declaration): the AUTOSAR platform types used
+PLATFORM_TYPES = [("float32", 32, "IEEE754", "float"), ("sint32", 32, "2C", "signed int")]
+
+# what each calibration field is (the A2L's CHARACTERISTIC descriptions say the same)
+CAL_FIELDS = [("shift_margin", "margin", "added to the logit of the current gear before the "
+               "argmax"),
+              ("top_speed_mps", "top_speed", "the input guard: speeds within [0, this], m/s"),
+              ("max_accel_mps2", "max_accel", "the input guard: |acceleration| at most, m/s2"),
+              ("max_grade", "max_grade", "the input guard: |grade| at most (rise over run)")]
+
+
+@dataclass(frozen=True)
+class Element:
+    name: str
+    type: str  # the implementation data type's path
+    desc: str
+    window: bool  # an array of N float32 (else one sint32)
+
+
+@dataclass(frozen=True)
+class Port:
+    name: str
+    required: bool  # an R-port (read by the runnable), else a P-port (written)
+    interface: str  # the interface's path
+    elements: tuple[Element, ...]
+    init: int = 0  # a P-port's initial value
+
+
+def _number(lit: str) -> str:
+    """A C float literal of the context ("12.5f") as an ARXML numerical value."""
+    return repr(float(lit.rstrip("f")))
+
+
+def autosar_context(ctx: dict) -> dict:
+    """The component's names, ports and calls, for the ARXML, the runnable and the test RTE."""
+    if ctx["measured"]:
+        raise EcogearError(
+            f"--autosar: the model was trained for the {ctx['preview']['model']} preview, which "
+            "the routine predicts from measured signals; the component takes a preview "
+            "window (train for the perfect or planner preview)")
+    if ctx["controller"] == "dp" and ctx["dwell"] > 1:
+        raise EcogearError(
+            f"--autosar: the DP's minimum dwell ({ctx['dwell']} steps) needs the held steps, "
+            "which the component does not carry between calls yet (problem.min_dwell_s = 0, "
+            "or the network)")
+    p, n = ctx["prefix"], ctx["N"]
+    pkg = f"/{p}"
+    types, ifs = f"{pkg}/ImplementationDataTypes", f"{pkg}/PortInterfaces"
+    window, sint32 = f"{types}/{p}_Window", f"{PLATFORM}/sint32"
+    preview = (Element("speed_mps", window, f"speed at the start of each step, m/s ({n} steps)",
+                       True),
+               Element("accel_mps2", window, "acceleration over each step, m/s2", True),
+               Element("grade", window, "road grade of each step, rise over run (from the map; "
+                       "0 on a flat road)", True))
+    gear = (Element("gear", sint32, "a gear, 0-based", False),)
+    ports = [Port("Preview", True, f"{ifs}/{p}_PreviewIf", preview),
+             Port("CurrentGear", True, f"{ifs}/{p}_GearIf", gear),
+             Port("NextGear", False, f"{ifs}/{p}_GearIf", gear),
+             Port("Status", False, f"{ifs}/{p}_StatusIf", (Element(
+                 "status", sint32, "the call's status: 0 OK, 1 HELD, 2 SHIELDED, -1 ERR_ARG",
+                 False),), init=1)]
+    interfaces = {}
+    for port in ports:
+        interfaces[port.interface] = {"name": port.interface.rsplit("/", 1)[1],
+                                      "elements": port.elements}
+    calls = [{"name": f"Rte_{'Read' if port.required else 'Write'}_{port.name}_{e.name}",
+              "read": port.required, "window": e.window, "port": port.name, "element": e.name}
+             for port in ports for e in port.elements]
+    cal = ctx["calibration"]
+    if cal:
+        calls.append({"name": "Rte_Prm_Calibration_cal", "read": True, "window": False,
+                      "port": "Calibration", "element": "cal"})
+    swc = f"{p}_swc"
+    swc_path = f"{pkg}/SwComponentTypes/{swc}"
+    sources = [f"{p}_swc.c", f"{p}_controller.c"]
+    if ctx["controller"] == "nn":
+        sources.append(f"{p}_weights.c")
+    what = ("the exact MPC of the gear choice, solved by dynamic programming"
+            if ctx["controller"] == "dp" else "a neural network trained on the MPC of the "
+            "gear choice")
+    return {
+        "pkg": p, "types_pkg": types, "ifs_pkg": ifs, "window_type": f"{p}_Window",
+        "float32": f"{PLATFORM}/float32", "swc": swc, "swc_path": swc_path,
+        "swc_cal": f"{p}_cal_params", "behavior": f"{swc_path}/Behavior",
+        "runnable": f"{p}_swc_Run", "cal_type": f"{p}_CalType", "cal_if": f"{p}_CalIf",
+        "cal_fields": [{"name": name, "desc": desc,
+                        "value": repr(float(ctx[key])) if key == "margin"
+                        else _number(ctx[key])} for name, key, desc in CAL_FIELDS] if cal else [],
+        "ports": [{"name": x.name, "required": x.required, "interface": x.interface,
+                   "elements": [e.name for e in x.elements], "init": x.init} for x in ports],
+        "interfaces": [{"name": i["name"],
+                        "elements": [{"name": e.name, "type": e.type, "desc": e.desc}
+                                     for e in i["elements"]]} for i in interfaces.values()],
+        "rte_calls": calls, "sources": sources, "what": what[0].upper() + what[1:],
+        "platform_types": [{"name": a, "bits": b, "encoding": c, "native": d}
+                           for a, b, c, d in PLATFORM_TYPES],
+    }
+
+
+def _out_of_order(model) -> str | None:
+    """The first element whose children break its schema sequence (strict loading checks
+    names, values and multiplicity, not the order), as "PATH: CHILD before PREVIOUS"."""
+    import autosar_data
+
+    for _depth, e in model.elements_dfs:
+        t = e.element_type
+        if t.content_mode != autosar_data.ContentMode.Sequence:
+            continue
+        rank = {s.element_name: i for i, s in enumerate(t.sub_elements_spec)}
+        last, last_name = -1, ""
+        for child in e.sub_elements:
+            r = rank.get(child.element_name, -1)
+            if r < last:
+                return f"{e.xml_path}: {child.element_name} after {last_name}"
+            last, last_name = r, child.element_name
+    return None
+
+
+def check_arxml(out: Path, prefix: str) -> None:
+    """The generated ARXML loaded in autosar-data's strict mode (against SCHEMA), every
+    element in its schema order and every reference resolved; else the file and the first
+    problem in one line."""
+    import autosar_data
+
+    want = getattr(autosar_data.AutosarVersion, SCHEMA)
+    for name in ARXML:
+        model = autosar_data.AutosarModel()
+        path = out / "autosar" / name.format(p=prefix)
+        try:
+            f, warnings = model.load_file(str(path), strict=True)
+        except autosar_data.AutosarDataError as e:
+            raise EcogearError(f"{path}: not valid AUTOSAR: {e}") from None
+        if warnings:
+            raise EcogearError(f"{path}: {warnings[0]}")
+        if f.version != want:
+            raise EcogearError(f"{path}: schema {f.version}, expected {SCHEMA}")
+        if (where := _out_of_order(model)) is not None:
+            raise EcogearError(f"{path}: out of the schema's order: {where}")
+    model = autosar_data.AutosarModel()
+    for name in ARXML:
+        model.load_file(str(out / "autosar" / name.format(p=prefix)), strict=True)
+    if broken := model.check_references():
+        raise EcogearError(f"{out / 'autosar'}: a reference that resolves to nothing: "
+                           f"{broken[0].character_data}")
