@@ -47,10 +47,11 @@ def recorded_rules() -> dict[str, str]:
 
 
 def findings(src: Path, files: list[str], config: str) -> list[tuple[str, str, str]]:
-    rte = [f"-I{src / 'autosar' / 'test_rte'}"] if any("autosar/" in f for f in files) else []
+    # include paths relative to src: a header reached by two spellings of its path counts
+    # twice in the cross-file rules (5.6, 5.7, 8.5)
+    rte = ["-Iautosar/test_rte"] if any("autosar/" in f for f in files) else []
     r = subprocess.run(["cppcheck", "--addon=misra", "--std=c99", "--platform=arm32-wchar_t4",
-                        "-q", f"-I{src}", f"-I{src / 'runtime'}", *rte, *CONFIGS[config],
-                        *files],
+                        "-q", "-I.", "-Iruntime", *rte, *CONFIGS[config], *files],
                        cwd=src, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     # every line cppcheck prints must be a MISRA finding (its source line and caret
