@@ -1,3 +1,5 @@
+import contextlib
+import shlex
 import shutil
 import subprocess
 import sys
@@ -26,42 +28,99 @@ def pytest_collection_modifyitems(config, items):
 
 
 # The exhaustive tanh sweep (about 3 min of CPU) runs in a background process from the start
-# of a session that selects its test, at low priority: most of the suite waits on one
-# subprocess at a time, so the other core is mostly idle.
+# of the session, at low priority: most of the suite waits on one subprocess at a time, so
+# a core is often idle. Under pytest-xdist the controller starts it once (before the workers
+# exist, so they inherit where its result goes); without xdist the session does, if it
+# selected the sweep's test. The process writes sweep.json, its log and its exit status.
 _SWEEP_TEST = "test_tanh.py::test_tanh_exhaustive_error_bound"
+_SWEEP_ENV = "ECOGEAR_TANH_SWEEP_DIR"
 _SWEEP = pytest.StashKey[tuple]()
 
 
-def pytest_collection_finish(session):
-    if not any(item.nodeid.endswith(_SWEEP_TEST) for item in session.items):
-        return
+def _start_sweep(config) -> None:
     import os
     import tempfile
 
-    out = Path(tempfile.mkdtemp(prefix="ecogear_tanh_")) / "sweep.json"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "tanh_exhaustive.py"),
-                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            preexec_fn=lambda: os.nice(10))
-    session.config.stash[_SWEEP] = (proc, out)
+    folder = Path(tempfile.mkdtemp(prefix="ecogear_tanh_"))
+    sweep = shlex.quote(str(ROOT / "tests" / "tanh_exhaustive.py"))
+    script = f"{shlex.quote(sys.executable)} {sweep} sweep.json > log 2>&1; echo $? > rc"
+    # its own process group, so that stopping it stops the sweep under the shell too
+    proc = subprocess.Popen(["sh", "-c", script], cwd=folder, preexec_fn=lambda: os.nice(10),
+                            start_new_session=True)
+    config.stash[_SWEEP] = (proc, folder)
+    os.environ[_SWEEP_ENV] = str(folder)
+
+
+def _xdist_controller(config) -> bool:
+    return bool(getattr(config.option, "numprocesses", None)) and \
+        not hasattr(config, "workerinput")
+
+
+def pytest_configure(config):
+    fast_lane = "not slow" in (config.option.markexpr or "")
+    if _xdist_controller(config) and not fast_lane:
+        _start_sweep(config)
+
+
+def pytest_collection_finish(session):
+    import os
+
+    if os.environ.get(_SWEEP_ENV) or hasattr(session.config, "workerinput"):
+        return  # started by the xdist controller (or a worker without one: none)
+    if any(item.nodeid.endswith(_SWEEP_TEST) for item in session.items):
+        _start_sweep(session.config)
 
 
 def tanh_sweep_result(config) -> dict:
-    """The background sweep's result (waits for it)."""
+    """The background sweep's result (waits for it, up to 30 min)."""
     import json
+    import os
+    import time
 
-    proc, out = config.stash[_SWEEP]
-    log = proc.communicate(timeout=1800)[0].decode()
-    assert proc.returncode == 0, log[-3000:]
-    return json.loads(out.read_text())
+    folder = os.environ.get(_SWEEP_ENV)
+    assert folder, "the tanh sweep was not started (see tests/conftest.py)"
+    rc = Path(folder) / "rc"
+    deadline = time.monotonic() + 1800
+    while not (rc.is_file() and rc.read_text().strip()):
+        assert time.monotonic() < deadline, "the tanh sweep did not finish in 30 min"
+        time.sleep(1)
+    log = (Path(folder) / "log").read_text()
+    assert rc.read_text().strip() == "0", log[-3000:]
+    return json.loads((Path(folder) / "sweep.json").read_text())
 
 
 def pytest_unconfigure(config):
-    proc, out = config.stash.get(_SWEEP, (None, None))
+    proc, folder = config.stash.get(_SWEEP, (None, None))
     if proc is not None:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        shutil.rmtree(out.parent, ignore_errors=True)
+        import os
+        import signal
+
+        with contextlib.suppress(ProcessLookupError):  # the shell and the sweep, if running
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def shared_dir(tmp_path_factory, name: str, make) -> Path:
+    """A session fixture's folder, made once per run: under pytest-xdist the first worker
+    that needs it makes it (under a file lock, make(path)) and the others reuse it; a make
+    that fails leaves nothing marked done, so the next one that needs it tries again."""
+    import os
+
+    from filelock import FileLock
+
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # this run's, shared by its workers
+    root = base / "shared"
+    root.mkdir(parents=True, exist_ok=True)
+    out, done = root / name, root / f"{name}.done"
+    with FileLock(str(root / f"{name}.lock")):
+        if not done.exists():
+            shutil.rmtree(out, ignore_errors=True)
+            make(out)
+            done.touch()
+    return out
 
 
 # Programs only the slow lane may start; and a test outside it may not train or build,
@@ -175,18 +234,21 @@ def run_cli(*args: str, cwd: Path | None = None, **kwargs) -> subprocess.Complet
 @pytest.fixture(scope="session")
 def trained_model(tmp_path_factory):
     """A short real training run (60 epochs) written through the CLI, shared by the tests."""
-    out = tmp_path_factory.mktemp("model")
-    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--no-progress")
-    assert r.returncode == 0, r.stderr
-    return out
+    def make(out: Path) -> None:
+        r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--no-progress")
+        assert r.returncode == 0, r.stderr
+
+    return shared_dir(tmp_path_factory, "model", make)
 
 
-def _generate(model: Path, tmp_path_factory, target: str) -> Path:
-    out = tmp_path_factory.mktemp("gen") / target
-    r = run_cli("ecogear-codegen", "--model", str(model), "--target", target, "--out", str(out),
-                "--build")
-    assert r.returncode == 0, r.stderr
-    return out
+def _generate(model: Path, tmp_path_factory, target: str, *extra: str) -> Path:
+    def make(out: Path) -> None:
+        r = run_cli("ecogear-codegen", "--model", str(model), "--target", target, "--out",
+                    str(out), "--build", *extra)
+        assert r.returncode == 0, r.stderr
+
+    return shared_dir(tmp_path_factory, f"gen_{model.name}_{target}"
+                      + "".join(extra).replace("--", "_"), make)
 
 
 @pytest.fixture(scope="session")
@@ -238,13 +300,14 @@ def _need_cross_tools() -> None:
 def _train_with(tmp_path_factory, name: str, toml: str) -> Path:
     """A short training (60 epochs) through the CLI with the config `toml`; the config is
     kept beside the model folder as NAME.toml."""
-    out = tmp_path_factory.mktemp(f"{name}_model")
-    cfg = out.parent / f"{name}.toml"
-    cfg.write_text(toml)
-    r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
-                "--no-progress")
-    assert r.returncode == 0, r.stderr
-    return out
+    def make(out: Path) -> None:
+        cfg = out.parent / f"{name}.toml"
+        cfg.write_text(toml)
+        r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
+                    "--no-progress")
+        assert r.returncode == 0, r.stderr
+
+    return shared_dir(tmp_path_factory, f"{name}_model", make)
 
 
 @pytest.fixture(scope="session")
@@ -273,11 +336,8 @@ def arm_cal(trained_model, tmp_path_factory):
     """The trained model for the Cortex-A15 with run-time calibration, its A2L and its AUTOSAR
     component (--calibration --a2l --autosar), built: the production ECU build's artefacts."""
     _need_cross_tools()
-    out = tmp_path_factory.mktemp("gen") / "arm_cal"
-    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "arm", "--out",
-                str(out), "--build", "--calibration", "--a2l", "--autosar")
-    assert r.returncode == 0, r.stderr
-    return out
+    return _generate(trained_model, tmp_path_factory, "arm", "--calibration", "--a2l",
+                     "--autosar")
 
 
 def generate_dp(out: Path, target: str, *extra: str) -> Path:
@@ -294,8 +354,13 @@ def dp_builds(tmp_path_factory):
     from ecogear.codegen.targets import CROSS
 
     _need_cross_tools()
-    root = tmp_path_factory.mktemp("dp")
-    return {t: generate_dp(root / t, t) for t in ("host", *CROSS)}
+
+    def make(root: Path) -> None:
+        for t in ("host", *CROSS):
+            generate_dp(root / t, t)
+
+    root = shared_dir(tmp_path_factory, "dp", make)
+    return {t: root / t for t in ("host", *CROSS)}
 
 
 DECAY_MARGIN = 0.5  # fixed, so the margin code path is exercised whatever tuning would pick

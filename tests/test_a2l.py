@@ -6,7 +6,6 @@ describes both in an A2L read back by a2ltool and pya2ldb and checked against th
 import ctypes
 import os
 import re
-import shutil
 import struct
 import subprocess
 import sys
@@ -27,6 +26,9 @@ from ecogear.vehicle import Vehicle
 from .conftest import run_cli
 
 A2LTOOL = Path(sys.executable).parent / "a2ltool"
+# a 3-gear car with a 3 s minimum dwell (the DP's dwell states: 3)
+DWELL_TOML = ("[vehicle]\ngear_ratios = [4.2, 2.5, 1.6]\n"
+              "[problem]\nmin_dwell_s = 3.0\nshift_cost_j = 800.0\n")
 TOL = 1e-5  # C against PyTorch logits (as test_codegen)
 
 
@@ -37,13 +39,16 @@ def _gen(trained_model: Path, out: Path, target: str, *extra: str, **kw) -> Path
     return out
 
 
-class Meas(ctypes.Structure):
-    _fields_ = [("status", ctypes.c_int32), ("next_gear", ctypes.c_int32),
-                ("score", ctypes.c_float * 2), ("allowed", ctypes.c_uint32),
-                ("guard", ctypes.c_int32)]
+def _meas_type(gears: int) -> type:
+    """PREFIX_meas of a routine with `gears` gears, as ctypes lays it out."""
+    return type(f"Meas{gears}", (ctypes.Structure,), {"_fields_": [
+        ("status", ctypes.c_int32), ("next_gear", ctypes.c_int32),
+        ("score", ctypes.c_float * gears), ("allowed", ctypes.c_uint32),
+        ("guard", ctypes.c_int32)]})
 
 
-def _step_meas(lib):
+def _step_meas(lib, gears: int = 2):
+    Meas = _meas_type(gears)
     fp = ctypes.POINTER(ctypes.c_float)
     f = lib.ecogear_step_meas
     f.argtypes = [fp, fp, fp, ctypes.c_int32, ctypes.POINTER(ctypes.c_int32),
@@ -109,22 +114,22 @@ def test_step_meas_measures_the_decision(trained_model, host):
     assert f(None, None, None, 0, None, None) == -1  # no meas: ERR_ARG
 
 
-def _patched(lib: Path, out: Path, field: str, value: float) -> Path:
+def _patched(lib: Path, out: Path, field: str, value: float, symbol: str = "ecogear_calibration",
+             fmt: str = "<f") -> Path:
     """A copy of the library with one calibration field changed in the image, at the
     address the ELF's symbol and DWARF give (as a calibration tool writes it)."""
     from elftools.elf.elffile import ELFFile
 
     from ecogear.codegen.a2l import struct_fields
 
-    addr = next(f.address for f in struct_fields(lib, "ecogear_calibration")
-                if f.name == field)
+    addr = next(f.address for f in struct_fields(lib, symbol) if f.name == field)
     data = bytearray(lib.read_bytes())
     with open(lib, "rb") as fh:
         sec = next(s for s in ELFFile(fh).iter_sections()
                    if s["sh_addr"] <= addr < s["sh_addr"] + s["sh_size"])
         assert sec.name == ".ecogear_cal", sec.name
         off = sec["sh_offset"] + addr - sec["sh_addr"]
-    data[off:off + 4] = struct.pack("<f", value)
+    data[off:off + 4] = struct.pack(fmt, value)
     out.write_bytes(data)
     return out
 
@@ -179,13 +184,30 @@ def _addresses(text: str) -> dict[str, int]:
         text, re.S)}
 
 
-def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(arm_cal,
-                                                                             tmp_path):
+@pytest.fixture(scope="module")
+def dwell_config(tmp_path_factory) -> Path:
+    cfg = tmp_path_factory.mktemp("dwell") / "dwell.toml"
+    cfg.write_text(DWELL_TOML)
+    return cfg
+
+
+@pytest.mark.slow  # builds (the DP's) or uses arm_cal through getfixturevalue
+@pytest.mark.parametrize("controller", ["nn", "dp"])
+def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
+        controller, request, dwell_config, tmp_path):
+    """The network's (--calibration --a2l --autosar, the session's arm_cal) and the DP's of
+    a 3-gear car with a 3 s dwell (--calibration --a2l)."""
     from elftools.elf.elffile import ELFFile
 
     from ecogear.codegen.a2l import MEAS_SYMBOL, struct_fields
 
-    out = arm_cal  # --calibration --a2l (--autosar)
+    if controller == "nn":
+        out, gears, cal_size = request.getfixturevalue("arm_cal"), 2, 16
+    else:
+        out, gears, cal_size = tmp_path / "dp", 3, 20
+        r = run_cli("ecogear-codegen", "--controller", "dp", "--config", str(dwell_config),
+                    "--target", "arm", "--out", str(out), "--build", "--calibration", "--a2l")
+        assert r.returncode == 0, r.stderr
     a2l, elf = out / "ecogear.a2l", out / "build" / "ecogear_ecu_task"
     r = subprocess.run([str(A2LTOOL), "--check", str(a2l)], capture_output=True, text=True)
     assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr, r.stdout + r.stderr
@@ -197,7 +219,7 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
     r = subprocess.run([str(A2LTOOL), "--check", str(upd)], capture_output=True, text=True)
     assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr
     ours = _addresses(a2l.read_text())
-    assert _addresses(upd.read_text()) == ours and len(ours) == 9
+    assert _addresses(upd.read_text()) == ours and len(ours) == 5 + cal_size // 4
     # pya2ldb: every name, address, type and size, against the ELF
     import pya2l
     from pya2l import model
@@ -219,8 +241,11 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
         sym = e.get_section_by_name(".symtab").get_symbol_by_name("ecogear_calibration")[0]
         cal = e.get_section_by_name(".ecogear_cal")
         assert cal["sh_addr"] <= sym["st_value"] < cal["sh_addr"] + cal["sh_size"]
-        assert sym["st_size"] == 16
-    assert seen["ecu_meas.score"][2] == 2
+        assert sym["st_size"] == cal_size
+    assert seen["ecu_meas.score"][2] == gears
+    if controller == "dp":  # the dwell's upper limit: the dwell states generated
+        assert re.search(r"CHARACTERISTIC ecogear_calibration.dwell_steps .*?SLONG 0 CM_STEPS "
+                         r"0 3\n", a2l.read_text(), re.S)
 
 
 def test_a2l_refusals(trained_model, tmp_path):
@@ -232,8 +257,107 @@ def test_a2l_refusals(trained_model, tmp_path):
                 str(tmp_path / "h"), "--build", "--a2l")
     assert r.returncode != 0 and "--a2l: needs a cross target" in r.stderr
     assert not (tmp_path / "h").exists()
-    r = run_cli("ecogear-codegen", "--controller", "dp", "--target", "host", "--out",
-                str(tmp_path / "d"), "--calibration")
-    assert r.returncode != 0 and "--calibration: the DP routine" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
-    shutil.rmtree(tmp_path / "d", ignore_errors=True)
+
+
+
+@pytest.fixture(scope="module")
+def dp_cal_host(dwell_config, tmp_path_factory):
+    """The DP routine of the 3-gear dwell car for the host with run-time calibration, -g."""
+    out = tmp_path_factory.mktemp("dpcal") / "host"
+    r = run_cli("ecogear-codegen", "--controller", "dp", "--config", str(dwell_config),
+                "--target", "host", "--out", str(out), "--build", "--calibration",
+                env={**os.environ, "CFLAGS": "-g"})
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _first_costs(energy, allowed, gear: int, costs) -> list[float]:
+    """The cost of the best plan whose first gear is g, free to shift (inf: none), as the
+    Python DP gives it (ecogear.codegen.dp.first_gear_margin's terms)."""
+    from ecogear.solvers.dp import solve_dp
+
+    d = max(costs.dwell_steps, 1)
+    out = []
+    for first in range(energy.shape[1]):
+        if not allowed[0, first]:
+            out.append(float("inf"))
+            continue
+        nxt = d if first == gear else 1  # held d steps before: free to shift
+        rest = solve_dp(energy[1:], allowed[1:], first, costs, nxt)[1]
+        out.append(energy[0, first] + rest + (costs.shift_cost_j if first != gear else 0.0))
+    return out
+
+
+def test_dp_step_meas_measures_the_plan(dp_cal_host, dwell_config):
+    """The DP's measurement: status and gear as its plain step, score[g] the cost of the best
+    plan that starts in g as the Python DP computes it (FLT_MAX where none), the feasible
+    gears at step 0 and the guard's reason."""
+    from ecogear.harness import CLib
+    from ecogear.problem import costs_from
+
+    cfg = load_config(str(dwell_config))
+    vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    so = dp_cal_host / "build" / "libecogear_controller.so"
+    step_meas, c = _step_meas(ctypes.CDLL(str(so)), 3), CLib(so)
+    flat = np.zeros(8, np.float32)
+    seen_inf = 0
+    for w in _nedc_windows(vehicle)[::5]:
+        t = vehicle.step_table(w.speed_mps.astype(np.float32).astype(np.float64),
+                               w.accel_mps2.astype(np.float32).astype(np.float64))
+        for g in range(3):
+            st, nxt, m = step_meas(w.speed_mps, w.accel_mps2, flat, g)
+            assert (st, nxt) == c.step(w.speed_mps, w.accel_mps2, g)
+            assert (m.status, m.next_gear, m.guard) == (st, nxt, 0)
+            want = _first_costs(t.energy_j, t.allowed, g, costs)
+            for got, ref in zip(m.score, want, strict=True):
+                if np.isinf(ref):
+                    assert got == np.finfo(np.float32).max
+                    seen_inf += 1
+                else:
+                    assert got == pytest.approx(ref, rel=1e-6, abs=1e-3)
+            assert m.allowed == sum(1 << k for k in range(3) if t.allowed[0, k])
+    assert seen_inf > 0
+    ok = np.full(8, 10.0, np.float32)
+    st, nxt, m = step_meas(ok, np.r_[ok[:7] * 0, 11.0], flat, 2)
+    assert (st, nxt, m.status, m.guard, m.allowed) == (1, 2, 1, 2, 0)
+
+
+def test_dp_calibrated_shift_cost_and_dwell_plan_as_the_python_dp(dp_cal_host, dwell_config,
+                                                                  tmp_path):
+    """A shift cost of 20 kJ and a dwell of 2 steps written into the image: PREFIX_dp_solve
+    plans as the Python DP with those costs, from held counts 1 and 2, on every 3rd NEDC
+    window from every gear, and otherwise than the configured costs on some; a dwell beyond
+    the generated states (7) acts as the generated 3."""
+    import dataclasses
+
+    from ecogear.harness import CLib
+    from ecogear.problem import costs_from
+    from ecogear.solvers.dp import solve_dp
+
+    cfg = load_config(str(dwell_config))
+    vehicle, base_costs = Vehicle(cfg), costs_from(cfg)
+    so = dp_cal_host / "build" / "libecogear_controller.so"
+    one = _patched(so, tmp_path / "a.so", "shift_cost_j", 20000.0)
+    lib = CLib(_patched(one, tmp_path / "libecogear_controller.so", "dwell_steps", 2,
+                        fmt="<i"))
+    (tmp_path / "w").mkdir()
+    wide = CLib(_patched(so, tmp_path / "w" / "libecogear_controller.so", "dwell_steps", 7,
+                         fmt="<i"))
+    base = CLib(so)
+    costs = dataclasses.replace(base_costs, shift_cost_j=20000.0, dwell_steps=2)
+    differ = 0
+    for w in _nedc_windows(vehicle)[::3]:
+        t = vehicle.step_table(w.speed_mps.astype(np.float32).astype(np.float64),
+                               w.accel_mps2.astype(np.float32).astype(np.float64))
+        for g in range(3):
+            for held in (1, 2):
+                st, plan, obj = lib.dp_solve(w.speed_mps, w.accel_mps2, g, held)
+                ref_plan, ref_obj = solve_dp(t.energy_j, t.allowed, g, costs, held)
+                assert st == 0 and obj == pytest.approx(ref_obj, rel=1e-12, abs=1e-9)
+                assert list(plan) == list(ref_plan)
+                differ += list(plan) != list(base.dp_solve(w.speed_mps, w.accel_mps2, g,
+                                                           held)[1])
+            _, wp, wo = wide.dp_solve(w.speed_mps, w.accel_mps2, g, 1)
+            _, bp, bo = base.dp_solve(w.speed_mps, w.accel_mps2, g, 1)
+            assert list(wp) == list(bp) and wo == bo
+    assert differ > 0

@@ -264,9 +264,10 @@ def test_the_m7_board_runs_the_component_with_its_calibration_from_flash(trained
 
 
 def test_autosar_of_the_dp_and_the_refusals(trained_model, decay_model, tmp_path):
-    """The DP (no dwell) as a component: strict ARXML, no parameter port, step_graded; a
-    measured-preview model, a DP with a dwell and a prefix that is no AUTOSAR short name are
-    refused in one line, with nothing written."""
+    """The DP (no dwell) as a component: without --calibration no parameter port and
+    step_graded; with it, its five parameters (the dwell a sint32) and a runnable whose
+    self-test passes on the host. A measured-preview model, a DP with a dwell and a prefix
+    that is no AUTOSAR short name are refused in one line, with nothing written."""
     out = tmp_path / "dp"
     r = run_cli("ecogear-codegen", "--controller", "dp", "--target", "host", "--out", str(out),
                 "--autosar")
@@ -275,6 +276,23 @@ def test_autosar_of_the_dp_and_the_refusals(trained_model, decay_model, tmp_path
     src = (out / "autosar" / "ecogear_swc.c").read_text()
     assert "ecogear_step_graded(" in src and "Rte_Prm" not in src
     assert "PARAMETER" not in (out / "autosar" / "ecogear_swc.arxml").read_text()
+    out = tmp_path / "dp_cal"
+    r = run_cli("ecogear-codegen", "--controller", "dp", "--target", "host", "--out", str(out),
+                "--autosar", "--calibration", "--build")
+    assert r.returncode == 0, r.stderr
+    model = _model(out)
+    cal = model.get_element_by_path("/ecogear/ImplementationDataTypes/ecogear_CalType")
+    types = {_text(e, "SHORT-NAME"): _text(e.get_sub_element("SW-DATA-DEF-PROPS")
+                                          .get_sub_element_at(0).get_sub_element_at(0),
+                                          "IMPLEMENTATION-DATA-TYPE-REF").rsplit("/", 1)[1]
+             for e in cal.get_sub_element("SUB-ELEMENTS").sub_elements}
+    assert types == {"shift_cost_j": "float32", "dwell_steps": "sint32",
+                     "top_speed_mps": "float32", "max_accel_mps2": "float32",
+                     "max_grade": "float32"}
+    assert "ecogear_step_cal(" in (out / "autosar" / "ecogear_swc.c").read_text()
+    r = subprocess.run([str(out / "build" / "ecogear_swc_test")], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0 and " 0 failures" in r.stdout, r.stdout
     dwell = tmp_path / "dwell.toml"
     dwell.write_text("[problem]\nmin_dwell_s = 3.0\n")
     for args, message in [

@@ -26,7 +26,9 @@ from ecogear.vehicle import Vehicle
 from .conftest import cli_argv, host_and_target_lines, run_cli, target_cc
 
 C_DIR = Path(__file__).parent / "c"
-TOP = 230 / 3.6
+# the guard's top speed: the car's (its motor's top speed in top gear, 63.79 m/s), not
+# a round figure (230 km/h let hypothesis find a window the C rightly held)
+TOP = Vehicle(load_config()).top_speed_mps
 
 
 # ---------------------------------------------------------------- training: interrupt, resume

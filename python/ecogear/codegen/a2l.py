@@ -11,26 +11,29 @@ from pathlib import Path
 
 from ..atomic import atomic_path
 from ..errors import EcogearError
+from .calibration import CAL_FIELDS
 
+FLT_MAX = 3.4028234663852886e38  # float32's largest, a DP score where there is no plan
 MEAS_SYMBOL = "ecu_meas"  # the ECU task's PREFIX_meas instance (ecu_task.c.j2)
 
 # DWARF base type (name, size) -> A2L datatype and record layout
 DATATYPES = {("float", 4): "FLOAT32_IEEE", ("int", 4): "SLONG", ("long int", 4): "SLONG",
              ("unsigned int", 4): "ULONG", ("long unsigned int", 4): "ULONG"}
 
-# what each field is: (description, COMPU_METHOD, lower, upper)
-FIELDS = {
+# what each field of PREFIX_meas is: (description, COMPU_METHOD, lower, upper); the DP's
+# scores are costs. The calibration's fields: calibration.CAL_FIELDS.
+MEAS_FIELDS = {
     "status": ("the status of the call: 0 OK, 1 HELD, 2 SHIELDED, -1 ERR_ARG", "CM_STATUS",
                -1, 2),
     "next_gear": ("the gear chosen, 0-based", "CM_GEAR", 0, 15),
     "score": ("the first pair of logits, shift margin included", "CM_LOGIT", -1e6, 1e6),
     "allowed": ("the allowed gears of the shield at step 0 (bit g: gear g)", "CM_MASK", 0, 65535),
     "guard": ("why HELD: 0 none, 1 speed, 2 acceleration, 3 grade", "CM_GUARD", 0, 3),
-    "shift_margin": ("added to the logit of the current gear before the argmax", "CM_LOGIT",
-                     -100, 100),
-    "top_speed_mps": ("the input guard: speeds within [0, this]", "CM_MPS", 0, 150),
-    "max_accel_mps2": ("the input guard: |acceleration| at most", "CM_MPS2", 0, 50),
-    "max_grade": ("the input guard: |grade| at most (rise over run)", "CM_GRADE", 0, 1),
+}
+DP_MEAS_FIELDS = MEAS_FIELDS | {
+    "score": ("the cost of the best plan whose first gear is g, J (FLT_MAX: none)", "CM_J",
+              -1e9, FLT_MAX),
+    "allowed": ("the feasible gears at step 0 (bit g: gear g)", "CM_MASK", 0, 65535),
 }
 
 # COMPU_METHODs: verbal tables (status, guard reason), then identities with format and unit
@@ -41,7 +44,8 @@ VERBAL = {"CM_STATUS": ("status", "VT_STATUS",
 IDENTICAL = {"CM_GEAR": ("gear, 0-based", "%4.0", ""), "CM_MASK": ("bit mask", "%6.0", ""),
              "CM_LOGIT": ("logit", "%10.5", ""), "CM_MPS": ("speed", "%8.3", "m/s"),
              "CM_MPS2": ("acceleration", "%8.3", "m/s^2"),
-             "CM_GRADE": ("grade, rise over run", "%8.4", "")}
+             "CM_GRADE": ("grade, rise over run", "%8.4", ""),
+             "CM_J": ("energy", "%12.1", "J"), "CM_STEPS": ("steps", "%4.0", "")}
 
 HEADER = """ASAP2_VERSION 1 71
 /begin PROJECT {prefix} "ecogear gearshift controller"
@@ -163,7 +167,7 @@ def _compu_methods() -> list[str]:
 
 
 def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], version: str,
-             little_endian: bool) -> str:
+             little_endian: bool, controller: str = "nn", dwell_max: int = 1) -> str:
     parts = [HEADER.format(prefix=prefix, elf=elf.name, version=version,
                            byte_order="MSB_LAST" if little_endian else "MSB_FIRST"),
              *_compu_methods()]
@@ -171,16 +175,19 @@ def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], versio
     for dt in layouts:
         parts.append(f"    /begin RECORD_LAYOUT RL_{dt}\n"
                      f"      FNC_VALUES 1 {dt} ROW_DIR DIRECT\n    /end RECORD_LAYOUT\n")
+    specs = {c.name: c for c in CAL_FIELDS[controller]}
     for f in cal:
-        desc, cm, lo, hi = FIELDS[f.name]
+        c = specs[f.name]
+        desc, cm, lo, hi = c.desc, c.compu, c.lower, dwell_max if c.upper is None else c.upper
         kind = "VAL_BLK" if f.count > 1 else "VALUE"
         name = f"{prefix}_calibration.{f.name}"
         parts.append(f"    /begin CHARACTERISTIC {name} \"{desc}\"\n"
                      f"      {kind} 0x{f.address:X} RL_{f.datatype} 0 {cm} {_num(lo)} {_num(hi)}"
                      f"{_dims(f.count)}\n      SYMBOL_LINK \"{name}\" 0\n"
                      "    /end CHARACTERISTIC\n")
+    meas_fields = DP_MEAS_FIELDS if controller == "dp" else MEAS_FIELDS
     for f in meas:
-        desc, cm, lo, hi = FIELDS[f.name]
+        desc, cm, lo, hi = meas_fields[f.name]
         name = f"{MEAS_SYMBOL}.{f.name}"
         parts.append(f"    /begin MEASUREMENT {name} \"{desc}\"\n"
                      f"      {f.datatype} {cm} 0 0 {_num(lo)} {_num(hi)}{_dims(f.count)}\n"
@@ -200,14 +207,12 @@ def write_a2l(out: Path, prefix: str) -> Path:
     if not elf.is_file():
         raise EcogearError(f"{elf}: not built (--a2l needs --build)")
     stamp = json.loads((out / ".ecogear-codegen.json").read_text())
-    if stamp.get("controller") != "nn":
-        raise EcogearError("--a2l: the DP routine has no measurement struct yet (the network "
-                           "has)")
     cal_symbol = f"{prefix}_calibration"
     little, structs = read_structs(
         elf, [MEAS_SYMBOL, *([cal_symbol] if stamp.get("calibration") else [])])
     path = out / f"{prefix}.a2l"
     with atomic_path(path) as tmp:
         tmp.write_text(a2l_text(prefix, elf, structs[MEAS_SYMBOL], structs.get(cal_symbol, []),
-                                __version__, little), encoding="utf-8")
+                                __version__, little, stamp["controller"],
+                                stamp.get("dwell_max", 1)), encoding="utf-8")
     return path

@@ -27,14 +27,6 @@ PLATFORM = "/AUTOSAR_Platform/ImplementationDataTypes"
 # (name, bits, encoding, C declaration): the AUTOSAR platform types used
 PLATFORM_TYPES = [("float32", 32, "IEEE754", "float"), ("sint32", 32, "2C", "signed int")]
 
-# what each calibration field is (the A2L's CHARACTERISTIC descriptions say the same)
-CAL_FIELDS = [("shift_margin", "margin", "added to the logit of the current gear before the "
-               "argmax"),
-              ("top_speed_mps", "top_speed", "the input guard: speeds within [0, this], m/s"),
-              ("max_accel_mps2", "max_accel", "the input guard: |acceleration| at most, m/s2"),
-              ("max_grade", "max_grade", "the input guard: |grade| at most (rise over run)")]
-
-
 @dataclass(frozen=True)
 class Element:
     name: str
@@ -50,11 +42,6 @@ class Port:
     interface: str  # the interface's path
     elements: tuple[Element, ...]
     init: int = 0  # a P-port's initial value
-
-
-def _number(lit: str) -> str:
-    """A C float literal of the context ("12.5f") as an ARXML numerical value."""
-    return repr(float(lit.rstrip("f")))
 
 
 def autosar_context(ctx: dict) -> dict:
@@ -106,12 +93,9 @@ def autosar_context(ctx: dict) -> dict:
             "gear choice")
     return {
         "pkg": p, "types_pkg": types, "ifs_pkg": ifs, "window_type": f"{p}_Window",
-        "float32": f"{PLATFORM}/float32", "swc": swc, "swc_path": swc_path,
+        "float32": f"{PLATFORM}/float32", "sint32": sint32, "swc": swc, "swc_path": swc_path,
         "swc_cal": f"{p}_cal_params", "behavior": f"{swc_path}/Behavior",
         "runnable": f"{p}_swc_Run", "cal_type": f"{p}_CalType", "cal_if": f"{p}_CalIf",
-        "cal_fields": [{"name": name, "desc": desc,
-                        "value": repr(float(ctx[key])) if key == "margin"
-                        else _number(ctx[key])} for name, key, desc in CAL_FIELDS] if cal else [],
         "ports": [{"name": x.name, "required": x.required, "interface": x.interface,
                    "elements": [e.name for e in x.elements], "init": x.init} for x in ports],
         "interfaces": [{"name": i["name"],

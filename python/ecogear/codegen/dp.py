@@ -88,8 +88,10 @@ def _golden(vehicle: Vehicle, cfg: Config, problems: list, n: int, g: int) -> li
 
 def render_dp(cfg: Config, prefix: str | None, command: str,
               bench_cycles: Sequence[str] | None = None,
-              formats: Sequence[str] = ()) -> tuple[dict[str, str], dict]:
-    """The generated files of the DP routine and their reuse stamp."""
+              formats: Sequence[str] = (),
+              calibration: bool = False) -> tuple[dict[str, str], dict]:
+    """The generated files of the DP routine and their reuse stamp. calibration: the shift
+    cost, the dwell and the guard's limits read at run time from PREFIX_calibration."""
     cfg = with_prefix(cfg, prefix)
     vehicle = Vehicle(cfg)
     n, g = cfg.problem.horizon, vehicle.num_gears
@@ -103,11 +105,14 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     ctx.update(controller="dp", num_inputs=0, cases=_golden(vehicle, cfg, problems, n, g),
                tol_objective=format(TOL_OBJECTIVE, "g"),
                tol_objective_float=format(TOL_OBJECTIVE_FLOAT, "g"), **guard_rows(n),
-               **bench_context(bench_problems, problems))
+               **bench_context(bench_problems, problems), calibration=calibration)
     p = ctx["prefix"]
     # the physics (a user map by its contents), and where the golden windows come from
     inputs = {"controller": "dp", "physics": cfg.physics_digest(),
               "windows": list(cfg.codegen.windows), "driver": cfg.to_dict()["driver"]}
-    return render_files(ctx, formats), {"prefix": p, "controller": "dp",
-                               "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
-                               "weights_sha256": ctx["weights_hash"]}
+    stamp = {"prefix": p, "controller": "dp",
+             "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
+             "weights_sha256": ctx["weights_hash"]}
+    if calibration:  # the dwell is calibratable up to the dwell states generated
+        stamp |= {"calibration": True, "dwell_max": ctx["D"]}
+    return render_files(ctx, formats), stamp

@@ -26,8 +26,9 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
              calibration: bool = False) -> dict:
     """Renders the network of model_dir (controller "nn") or the DP MPC of cfg ("dp") into
     OUT, builds it for `target` if asked, and writes each of `formats` over it (`a2l`: the
-    ASAM MCD-2 MC description of the target build's ECU task). calibration: the network
-    reads its margin and the guard's limits at run time (PREFIX_cal)."""
+    ASAM MCD-2 MC description of the target build's ECU task; `autosar`: the AUTOSAR
+    component). calibration: the routine reads its margin (the network) or its shift cost
+    and dwell (the DP), and the guard's limits, at run time (PREFIX_cal)."""
     if out.exists() and not out.is_dir():
         raise EcogearError(f"--out: {out} exists and is not a folder")
     if "a2l" in formats and not do_build:
@@ -37,10 +38,7 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
                            "shared library, whose addresses are not fixed)")
     if controller == "dp":
         assert cfg is not None
-        if calibration:
-            raise EcogearError("--calibration: the DP routine has no run-time calibration yet "
-                               "(the network has)")
-        files, stamp = render_dp(cfg, prefix, command, bench_cycles, formats)
+        files, stamp = render_dp(cfg, prefix, command, bench_cycles, formats, calibration)
     else:
         assert model_dir is not None
         files, stamp = render(model_dir, prefix, command, bench_cycles, formats, calibration)

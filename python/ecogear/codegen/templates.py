@@ -47,7 +47,10 @@ def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
     env = _env()
     p = ctx["prefix"]
     # an A2L's addresses and types are read from the ECU task's DWARF (-g changes no code)
+    from .calibration import cal_context
+
     ctx = {**ctx, "debug_info": "a2l" in formats, "autosar": "autosar" in formats}
+    ctx.update(cal_context(ctx))
     files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
     if "fmu" in formats:
         from .fmu import FMU_FILES, fmu_context

@@ -1,0 +1,56 @@
+"""The run-time calibration (`--calibration`): the fields of PREFIX_cal for each controller,
+one table for the C struct and its initial values, the A2L's CHARACTERISTICs and the ARXML's
+parameter type."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class CalField:
+    name: str
+    ctype: str  # "float" or "int32_t"
+    desc: str
+    compu: str  # the A2L COMPU_METHOD
+    lower: float
+    upper: float | None  # None: the dwell states generated (the stamp's dwell_max)
+    key: str  # the template context's entry with the initial value
+
+
+GUARD = [CalField("top_speed_mps", "float", "the input guard: speeds within [0, this]",
+                  "CM_MPS", 0, 150, "top_speed"),
+         CalField("max_accel_mps2", "float", "the input guard: |acceleration| at most",
+                  "CM_MPS2", 0, 50, "max_accel"),
+         CalField("max_grade", "float", "the input guard: |grade| at most (rise over run)",
+                  "CM_GRADE", 0, 1, "max_grade")]
+CAL_FIELDS = {
+    "nn": [CalField("shift_margin", "float", "added to the logit of the current gear before "
+                    "the argmax", "CM_LOGIT", -100, 100, "margin_lit"), *GUARD],
+    "dp": [CalField("shift_cost_j", "float", "the DP's cost of one shift, J", "CM_J", 0, 1e7,
+                    "shift_cost"),
+           CalField("dwell_steps", "int32_t", "the DP's minimum dwell, steps (0 or 1: none; at "
+                    "most the dwell generated)", "CM_STEPS", 0, None, "dwell"), *GUARD],
+}
+
+
+def _number(lit: str) -> str:
+    """A C literal of the context ("12.5f", "0.5", 3) as a plain number."""
+    s = str(lit).rstrip("f")
+    return s if "." not in s and "e" not in s else repr(float(s))
+
+
+def cal_context(ctx: dict) -> dict:
+    """The calibration's fields with their initial values (C literals and plain numbers),
+    and what the decision routines pass along: `cal_param`, the extra parameter of every
+    function that reads the calibration, and `cal_arg`, its argument ("" without)."""
+    if not ctx["calibration"]:
+        return {"cal_fields": [], "cal_param": "", "cal_arg": ""}
+    fields = []
+    for f in CAL_FIELDS[ctx["controller"]]:
+        v = ctx[f.key]
+        c = str(v) if f.ctype == "int32_t" else f"{str(v).rstrip('f')}f"
+        fields.append({"name": f.name, "ctype": f.ctype, "desc": f.desc, "value_c": c,
+                       "value": _number(v), "float": f.ctype == "float"})
+    return {"cal_fields": fields, "cal_param": f", const volatile {ctx['prefix']}_cal *cal",
+            "cal_arg": ", cal"}
