@@ -4,4 +4,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
 .venv/bin/ruff check python tests scripts
-.venv/bin/python -m pytest -q "$@"
+# two workers for the two cores, a file per worker at a time (module fixtures built once;
+# the session ones are shared under a lock, tests/conftest.py)
+.venv/bin/python -m pytest -q -n 2 --dist loadfile "$@"
