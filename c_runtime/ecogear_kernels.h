@@ -352,11 +352,189 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
         }                                                                                     \
     } while (0)
 
+#if ECOGEAR_A64 && defined(__GNUC__)
+/* The AArch64 tanh's table (ecogear_rt_tanhq_with's Estrin scheme): the five addends first,
+ * for one LD4R and one LD1R each, then the multipliers (lanes) and the clamps. */
+static const float ecogear_rt_tanh_k64[16] = {
+    ECOGEAR_TANH_A1, ECOGEAR_TANH_A5, ECOGEAR_TANH_A9, ECOGEAR_TANH_B0, ECOGEAR_TANH_B4, 0.0f,
+    0.0f, 0.0f, ECOGEAR_TANH_A3, ECOGEAR_TANH_A7, ECOGEAR_TANH_A11, ECOGEAR_TANH_A13,
+    ECOGEAR_TANH_B2, ECOGEAR_TANH_B6, ECOGEAR_TANH_CLAMP, -ECOGEAR_TANH_CLAMP};
+
+#if !defined(__clang__) /* clang 14 takes no register tuple (float32x4x4_t) as an operand */
+/* tanh of a dense block's accumulators in place, the tanh pass's instructions
+ * (ecogear_rt_tanh_inplace) on registers: neither stored nor reloaded. One asm statement
+ * per block, which loads the multipliers (m0, m1) and the clamps (lim, nlim) itself, so none
+ * is live across the dense layer, and every register is the compiler's choice (a fixed one
+ * would cost a copy of each accumulator it held). FMLA overwrites its addend, so the five
+ * addends are loaded afresh for each quad (LD4R into a tuple, LD1R). One macro per pair of
+ * accumulators (operands a0-a7): MISRA C 20.7 forbids pasting a macro parameter into the
+ * assembly text. */
+#define ECOGEAR_A64_TANH_CONSTS                                                               \
+    "ldp %q[m0], %q[m1], [%[k], 32]\n\t" /* (no '#': cppcheck reads it as the operator) */ \
+    "dup %[lim].4s, %[m1].s[2]\n\t"                                                          \
+    "dup %[nlim].4s, %[m1].s[3]\n\t"
+#define ECOGEAR_A64_TANH_A01 \
+    "fmin %[a0].4s, %[a0].4s, %[lim].4s\n\t"                                              \
+    "fmin %[a1].4s, %[a1].4s, %[lim].4s\n\t"                                              \
+    "fmax %[a0].4s, %[a0].4s, %[nlim].4s\n\t"                                             \
+    "fmax %[a1].4s, %[a1].4s, %[nlim].4s\n\t"                                             \
+    "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
+    "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
+    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
+    "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
+    "fmul %[y0].4s, %[a0].4s, %[a0].4s\n\t"                                               \
+    "fmul %[y1].4s, %[a1].4s, %[a1].4s\n\t"                                               \
+    "fmul %[q0].4s, %[y0].4s, %[y0].4s\n\t"                                               \
+    "fmul %[q1].4s, %[y1].4s, %[y1].4s\n\t"                                               \
+    "fmla %S[ta].4s, %[y0].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %S[tb].4s, %[y1].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %T[ta].4s, %[y0].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %T[tb].4s, %[y1].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %U[ta].4s, %[y0].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
+    "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
+    "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
+    "fmla %S[ta].4s, %[q0].4s, %T[ta].4s\n\t"                                             \
+    "fmla %S[tb].4s, %[q1].4s, %T[tb].4s\n\t"                                             \
+    "fmul %S[ta].4s, %S[ta].4s, %[a0].4s\n\t"                                             \
+    "fmul %S[tb].4s, %S[tb].4s, %[a1].4s\n\t"                                             \
+    "fdiv %[a0].4s, %S[ta].4s, %V[ta].4s\n\t"                                             \
+    "fdiv %[a1].4s, %S[tb].4s, %V[tb].4s\n\t"
+#define ECOGEAR_A64_TANH_A23 \
+    "fmin %[a2].4s, %[a2].4s, %[lim].4s\n\t"                                              \
+    "fmin %[a3].4s, %[a3].4s, %[lim].4s\n\t"                                              \
+    "fmax %[a2].4s, %[a2].4s, %[nlim].4s\n\t"                                             \
+    "fmax %[a3].4s, %[a3].4s, %[nlim].4s\n\t"                                             \
+    "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
+    "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
+    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
+    "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
+    "fmul %[y0].4s, %[a2].4s, %[a2].4s\n\t"                                               \
+    "fmul %[y1].4s, %[a3].4s, %[a3].4s\n\t"                                               \
+    "fmul %[q0].4s, %[y0].4s, %[y0].4s\n\t"                                               \
+    "fmul %[q1].4s, %[y1].4s, %[y1].4s\n\t"                                               \
+    "fmla %S[ta].4s, %[y0].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %S[tb].4s, %[y1].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %T[ta].4s, %[y0].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %T[tb].4s, %[y1].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %U[ta].4s, %[y0].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
+    "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
+    "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
+    "fmla %S[ta].4s, %[q0].4s, %T[ta].4s\n\t"                                             \
+    "fmla %S[tb].4s, %[q1].4s, %T[tb].4s\n\t"                                             \
+    "fmul %S[ta].4s, %S[ta].4s, %[a2].4s\n\t"                                             \
+    "fmul %S[tb].4s, %S[tb].4s, %[a3].4s\n\t"                                             \
+    "fdiv %[a2].4s, %S[ta].4s, %V[ta].4s\n\t"                                             \
+    "fdiv %[a3].4s, %S[tb].4s, %V[tb].4s\n\t"
+#define ECOGEAR_A64_TANH_A45 \
+    "fmin %[a4].4s, %[a4].4s, %[lim].4s\n\t"                                              \
+    "fmin %[a5].4s, %[a5].4s, %[lim].4s\n\t"                                              \
+    "fmax %[a4].4s, %[a4].4s, %[nlim].4s\n\t"                                             \
+    "fmax %[a5].4s, %[a5].4s, %[nlim].4s\n\t"                                             \
+    "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
+    "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
+    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
+    "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
+    "fmul %[y0].4s, %[a4].4s, %[a4].4s\n\t"                                               \
+    "fmul %[y1].4s, %[a5].4s, %[a5].4s\n\t"                                               \
+    "fmul %[q0].4s, %[y0].4s, %[y0].4s\n\t"                                               \
+    "fmul %[q1].4s, %[y1].4s, %[y1].4s\n\t"                                               \
+    "fmla %S[ta].4s, %[y0].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %S[tb].4s, %[y1].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %T[ta].4s, %[y0].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %T[tb].4s, %[y1].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %U[ta].4s, %[y0].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
+    "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
+    "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
+    "fmla %S[ta].4s, %[q0].4s, %T[ta].4s\n\t"                                             \
+    "fmla %S[tb].4s, %[q1].4s, %T[tb].4s\n\t"                                             \
+    "fmul %S[ta].4s, %S[ta].4s, %[a4].4s\n\t"                                             \
+    "fmul %S[tb].4s, %S[tb].4s, %[a5].4s\n\t"                                             \
+    "fdiv %[a4].4s, %S[ta].4s, %V[ta].4s\n\t"                                             \
+    "fdiv %[a5].4s, %S[tb].4s, %V[tb].4s\n\t"
+#define ECOGEAR_A64_TANH_A67 \
+    "fmin %[a6].4s, %[a6].4s, %[lim].4s\n\t"                                              \
+    "fmin %[a7].4s, %[a7].4s, %[lim].4s\n\t"                                              \
+    "fmax %[a6].4s, %[a6].4s, %[nlim].4s\n\t"                                             \
+    "fmax %[a7].4s, %[a7].4s, %[nlim].4s\n\t"                                             \
+    "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
+    "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
+    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
+    "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
+    "fmul %[y0].4s, %[a6].4s, %[a6].4s\n\t"                                               \
+    "fmul %[y1].4s, %[a7].4s, %[a7].4s\n\t"                                               \
+    "fmul %[q0].4s, %[y0].4s, %[y0].4s\n\t"                                               \
+    "fmul %[q1].4s, %[y1].4s, %[y1].4s\n\t"                                               \
+    "fmla %S[ta].4s, %[y0].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %S[tb].4s, %[y1].4s, %[m0].s[0]\n\t"                                            \
+    "fmla %T[ta].4s, %[y0].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %T[tb].4s, %[y1].4s, %[m0].s[1]\n\t"                                            \
+    "fmla %U[ta].4s, %[y0].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
+    "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
+    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
+    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
+    "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
+    "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
+    "fmla %S[ta].4s, %[q0].4s, %T[ta].4s\n\t"                                             \
+    "fmla %S[tb].4s, %[q1].4s, %T[tb].4s\n\t"                                             \
+    "fmul %S[ta].4s, %S[ta].4s, %[a6].4s\n\t"                                             \
+    "fmul %S[tb].4s, %S[tb].4s, %[a7].4s\n\t"                                             \
+    "fdiv %[a6].4s, %S[ta].4s, %V[ta].4s\n\t"                                             \
+    "fdiv %[a7].4s, %S[tb].4s, %V[tb].4s\n\t"
+/* the temporaries (outputs the compiler places) and the table (no "m" operand for it: the
+ * wide block's statement has 30 operands, GCC's limit; the table is constant from start-up,
+ * so no store to it can be pending) */
+#define ECOGEAR_A64_TANH_TMP                                                                  \
+    [y0] "=&w"(y0), [y1] "=&w"(y1), [q0] "=&w"(q0), [q1] "=&w"(q1), [ta] "=&w"(ta),         \
+        [tb] "=&w"(tb), [ea] "=&w"(ea), [eb] "=&w"(eb), [m0] "=&w"(m0), [m1] "=&w"(m1),      \
+        [lim] "=&w"(lim), [nlim] "=&w"(nlim)
+#define ECOGEAR_A64_TANH_IN                                                                   \
+    [k] "r"(ecogear_rt_tanh_k64), [k4] "r"(ecogear_rt_tanh_k64 + 4)
+#define ECOGEAR_A64_FUSED_TANH 1
+#endif
+#endif
+#ifndef ECOGEAR_A64_FUSED_TANH
+#define ECOGEAR_A64_FUSED_TANH 0
+#endif
+
 /* y = b + W [xa; xb] for one block of 32 (wide) or 16 outputs, the accumulators in
- * registers; *w is advanced past the block. */
+ * registers; *w is advanced past the block. act_tanh: y = tanh(that), on AArch64 with GCC in
+ * the registers before the store (elsewhere the caller's tanh pass follows). */
 ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, const float *xa,
                                               int32_t na, const float *xb, int32_t nb, float *y,
-                                              int wide)
+                                              int wide, int act_tanh)
 {
     const float *wp = *w;
 #if ECOGEAR_A64
@@ -381,6 +559,27 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, c
     ECOGEAR_ACCUMULATE(lo, hi, wp, xa, na, wide);
     ECOGEAR_ACCUMULATE(lo, hi, wp, xb, nb, wide);
     *w = wp;
+#if ECOGEAR_A64_FUSED_TANH
+    if (act_tanh != 0) {
+        float32x4_t y0, y1, q0, q1, ea, eb, m0, m1, lim, nlim;
+        float32x4x4_t ta, tb;
+        if (wide != 0) {
+            __asm__(ECOGEAR_A64_TANH_CONSTS ECOGEAR_A64_TANH_A01 ECOGEAR_A64_TANH_A23
+                    ECOGEAR_A64_TANH_A45 ECOGEAR_A64_TANH_A67
+                    : [a0] "+w"(lo.val[0]), [a1] "+w"(lo.val[1]), [a2] "+w"(lo.val[2]),
+                      [a3] "+w"(lo.val[3]), [a4] "+w"(hi.val[0]), [a5] "+w"(hi.val[1]),
+                      [a6] "+w"(hi.val[2]), [a7] "+w"(hi.val[3]), ECOGEAR_A64_TANH_TMP
+                    : ECOGEAR_A64_TANH_IN);
+        } else {
+            __asm__(ECOGEAR_A64_TANH_CONSTS ECOGEAR_A64_TANH_A01 ECOGEAR_A64_TANH_A23
+                    : [a0] "+w"(lo.val[0]), [a1] "+w"(lo.val[1]), [a2] "+w"(lo.val[2]),
+                      [a3] "+w"(lo.val[3]), ECOGEAR_A64_TANH_TMP
+                    : ECOGEAR_A64_TANH_IN);
+        }
+    }
+#else
+    (void)act_tanh;
+#endif
     vst1q_f32(y, lo.val[0]);
     vst1q_f32(y + 4, lo.val[1]);
     vst1q_f32(y + 8, lo.val[2]);
@@ -392,8 +591,8 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, c
         vst1q_f32(y + 28, hi.val[3]);
     }
 }
-#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_neon(w, b, xa, na, xb, nb, y, 1)
-#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_neon(w, b, xa, na, xb, nb, y, 0)
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y, t) ecogear_rt_block_neon(w, b, xa, na, xb, nb, y, 1, t)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y, t) ecogear_rt_block_neon(w, b, xa, na, xb, nb, y, 0, t)
 #elif ECOGEAR_USE_SSE2
 /* A += W[0..3] * XS for the block's 8 (wide) or 4 quads; mul then add, as the scalar path. */
 #define ECOGEAR_SSE_MLA(A, W, XS) (A) = _mm_add_ps((A), _mm_mul_ps(_mm_loadu_ps(W), (XS)))
@@ -447,8 +646,8 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_sse(const float **w, const float *b, co
         _mm_storeu_ps(y + 28, a7);
     }
 }
-#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 1)
-#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 0)
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y, t) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 1)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y, t) ecogear_rt_block_sse(w, b, xa, na, xb, nb, y, 0)
 #elif ECOGEAR_USE_MVFP
 /* One input (register sR of s24-s31) times the 16 weights at [w] (two VLDM of 8, w advanced,
  * then past the other half of a 32-wide block: skip bytes) into the accumulators s0-s15,
@@ -609,8 +808,8 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_mvfp(const float **w, const float *b, c
     }
     *w += (na + nb) * ((wide != 0) ? 32 : 16);
 }
-#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block_mvfp(w, b, xa, na, xb, nb, y, 1)
-#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block_mvfp(w, b, xa, na, xb, nb, y, 0)
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y, t) ecogear_rt_block_mvfp(w, b, xa, na, xb, nb, y, 1)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y, t) ecogear_rt_block_mvfp(w, b, xa, na, xb, nb, y, 0)
 #else
 /* w * x + a: fused where the FPU has a fast single-precision FMA (GCC and clang define
  * __FP_FAST_FMAF: the Cortex-M7's VFMA.F32, one instruction, no libm call; under ISO C GCC
@@ -668,9 +867,25 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block(const float **w, const float *b, const 
     }
     *w += (na + nb) * bw;
 }
-#define ecogear_rt_block32(w, b, xa, na, xb, nb, y) ecogear_rt_block(w, b, xa, na, xb, nb, y, 32)
-#define ecogear_rt_block16(w, b, xa, na, xb, nb, y) ecogear_rt_block(w, b, xa, na, xb, nb, y, 16)
+#define ecogear_rt_block32(w, b, xa, na, xb, nb, y, t) ecogear_rt_block(w, b, xa, na, xb, nb, y, 32)
+#define ecogear_rt_block16(w, b, xa, na, xb, nb, y, t) ecogear_rt_block(w, b, xa, na, xb, nb, y, 16)
 #endif
+
+/* The blocks of a layer: y = b + W [xa; xb] (and, act_tanh != 0 where ECOGEAR_A64_FUSED_TANH,
+ * tanh of it in the registers). */
+ECOGEAR_HOT_INLINE void ecogear_rt_blocks(const float *w, const float *b, const float *xa,
+                                     int32_t na, const float *xb, int32_t nb, float *y,
+                                     int32_t n_out16, int act_tanh)
+{
+    int32_t o;
+    (void)act_tanh; /* read by the AArch64 blocks only */
+    for (o = 0; o + 32 <= n_out16; o += 32) {
+        ecogear_rt_block32(&w, b + o, xa, na, xb, nb, y + o, act_tanh);
+    }
+    if (o < n_out16) {
+        ecogear_rt_block16(&w, b + o, xa, na, xb, nb, y + o, act_tanh);
+    }
+}
 
 /* y = b + W [xa; xb] for a blocked layer whose input is two segments (layer 1: speeds and
  * accelerations, so they need no copy); n_out16 = outputs rounded up to 16. */
@@ -678,13 +893,7 @@ ECOGEAR_HOT_INLINE void ecogear_rt_dense2(const float *w, const float *b, const 
                                      int32_t na, const float *xb, int32_t nb, float *y,
                                      int32_t n_out16)
 {
-    int32_t o;
-    for (o = 0; o + 32 <= n_out16; o += 32) {
-        ecogear_rt_block32(&w, b + o, xa, na, xb, nb, y + o);
-    }
-    if (o < n_out16) {
-        ecogear_rt_block16(&w, b + o, xa, na, xb, nb, y + o);
-    }
+    ecogear_rt_blocks(w, b, xa, na, xb, nb, y, n_out16, 0);
 }
 
 /* y = b + W x for a blocked layer; n_out16 = outputs rounded up to 16 (b and y that long). */
@@ -808,12 +1017,7 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
      * broadcast, by one LD4R and one LD1R: GCC hoists them out of the loop and copies each
      * (a MOV per addend, and more with LD4R's register tuples). The multipliers are lanes of
      * v4 and v5, the clamps v6 and v7. */
-    static const float k[16] = {ECOGEAR_TANH_A1,  ECOGEAR_TANH_A5, ECOGEAR_TANH_A9,
-                                ECOGEAR_TANH_B0,  ECOGEAR_TANH_B4, 0.0f,
-                                0.0f,             0.0f,            ECOGEAR_TANH_A3,
-                                ECOGEAR_TANH_A7,  ECOGEAR_TANH_A11, ECOGEAR_TANH_A13,
-                                ECOGEAR_TANH_B2,  ECOGEAR_TANH_B6, ECOGEAR_TANH_CLAMP,
-                                -ECOGEAR_TANH_CLAMP};
+    const float *k = ecogear_rt_tanh_k64;
     float *yp = y;
     int64_t n8 = (int64_t)n / 8;
     (void)i;
@@ -910,6 +1114,29 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
         y[i] = ecogear_rt_tanhf(y[i]);
     }
 #endif
+}
+
+#ifndef ECOGEAR_A64_FUSED_TANH /* no NEON: the tanh pass */
+#define ECOGEAR_A64_FUSED_TANH 0
+#endif
+
+/* y = tanh(b + W [xa; xb]): on AArch64 with GCC the tanh in each block's registers (no
+ * store and reload, no loop of its own: 58 fewer instructions per call for the 2 x 64
+ * network), elsewhere the dense layer, then the tanh pass. */
+ECOGEAR_HOT_INLINE void ecogear_rt_dense2_tanh(const float *w, const float *b, const float *xa,
+                                          int32_t na, const float *xb, int32_t nb, float *y,
+                                          int32_t n_out16)
+{
+    ecogear_rt_blocks(w, b, xa, na, xb, nb, y, n_out16, 1);
+#if !ECOGEAR_A64_FUSED_TANH
+    ecogear_rt_tanh_inplace(y, n_out16);
+#endif
+}
+
+ECOGEAR_HOT_INLINE void ecogear_rt_dense_tanh(const float *w, const float *b, const float *x,
+                                         float *y, int32_t n_out16, int32_t n_in)
+{
+    ecogear_rt_dense2_tanh(w, b, x, n_in, x, 0, y, n_out16);
 }
 
 /* z[0] = bias[0] + r0 . x and z[1] = bias[1] + r1 . x, sharing the loads of x; the NEON path takes 16
