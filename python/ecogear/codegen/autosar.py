@@ -27,6 +27,7 @@ PLATFORM = "/AUTOSAR_Platform/ImplementationDataTypes"
 # (name, bits, encoding, C declaration): the AUTOSAR platform types used
 PLATFORM_TYPES = [("float32", 32, "IEEE754", "float"), ("sint32", 32, "2C", "signed int")]
 
+
 @dataclass(frozen=True)
 class Element:
     name: str
@@ -109,7 +110,8 @@ def autosar_context(ctx: dict) -> dict:
 
 def _out_of_order(model) -> str | None:
     """The first element whose children break its schema sequence (strict loading checks
-    names, values and multiplicity, not the order), as "PATH: CHILD before PREVIOUS"."""
+    names, values and multiplicity, not the order), as "PATH: CHILD after SIBLING", a
+    sibling the schema puts after it."""
     import autosar_data
 
     for _depth, e in model.elements_dfs:
