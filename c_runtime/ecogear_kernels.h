@@ -324,10 +324,10 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
 #define ECOGEAR_ACCUMULATE(A, B, W, x, n, wide)                                               \
     do {                                                                                      \
         int32_t i_ = 0;                                                                       \
+        const float *xs_ = (x); /* advanced by the load itself (post-index) */               \
+        ECOGEAR_OPAQUE(xs_);                                                                  \
         for (; i_ + 16 <= (n); i_ += 16) {                                                    \
-            const float *xp_ = (x) + i_;                                                      \
-            ECOGEAR_OPAQUE(xp_);                                                              \
-            const float32x4x4_t xq_ = ecogear_rt_ld4q(&xp_);                                  \
+            const float32x4x4_t xq_ = ecogear_rt_ld4q(&xs_);                                  \
             ECOGEAR_MLA_X4(A, B, W, xq_.val[0], wide);                                        \
             ECOGEAR_MLA_X4(A, B, W, xq_.val[1], wide);                                        \
             ECOGEAR_MLA_X4(A, B, W, xq_.val[2], wide);                                        \
