@@ -354,11 +354,13 @@ static inline float32x4x4_t ecogear_rt_ld4q(const float **p)
 
 #if ECOGEAR_A64 && defined(__GNUC__)
 /* The AArch64 tanh's table (ecogear_rt_tanhq_with's Estrin scheme): the five addends first,
- * for one LD4R and one LD1R each, then the multipliers (lanes) and the clamps. */
+ * for one LD4R and one LD1R each, the clamps after the fifth (one LD3R loads it and them),
+ * then the multipliers (lanes) and the clamps again (for the tanh pass). */
 static const float ecogear_rt_tanh_k64[16] = {
-    ECOGEAR_TANH_A1, ECOGEAR_TANH_A5, ECOGEAR_TANH_A9, ECOGEAR_TANH_B0, ECOGEAR_TANH_B4, 0.0f,
-    0.0f, 0.0f, ECOGEAR_TANH_A3, ECOGEAR_TANH_A7, ECOGEAR_TANH_A11, ECOGEAR_TANH_A13,
-    ECOGEAR_TANH_B2, ECOGEAR_TANH_B6, ECOGEAR_TANH_CLAMP, -ECOGEAR_TANH_CLAMP};
+    ECOGEAR_TANH_A1, ECOGEAR_TANH_A5, ECOGEAR_TANH_A9, ECOGEAR_TANH_B0, ECOGEAR_TANH_B4,
+    ECOGEAR_TANH_CLAMP, -ECOGEAR_TANH_CLAMP, 0.0f, ECOGEAR_TANH_A3, ECOGEAR_TANH_A7,
+    ECOGEAR_TANH_A11, ECOGEAR_TANH_A13, ECOGEAR_TANH_B2, ECOGEAR_TANH_B6, ECOGEAR_TANH_CLAMP,
+    -ECOGEAR_TANH_CLAMP};
 
 #if !defined(__clang__) /* clang 14 takes no register tuple (float32x4x4_t) as an operand */
 /* tanh of a dense block's accumulators in place, the tanh pass's instructions
@@ -371,16 +373,14 @@ static const float ecogear_rt_tanh_k64[16] = {
  * assembly text. */
 #define ECOGEAR_A64_TANH_CONSTS                                                               \
     "ldp %q[m0], %q[m1], [%[k], 32]\n\t" /* (no '#': cppcheck reads it as the operator) */ \
-    "dup %[lim].4s, %[m1].s[2]\n\t"                                                          \
-    "dup %[nlim].4s, %[m1].s[3]\n\t"
+    "ld3r {%S[c3].4s - %U[c3].4s}, [%[k4]]\n\t"
 #define ECOGEAR_A64_TANH_A01 \
-    "fmin %[a0].4s, %[a0].4s, %[lim].4s\n\t"                                              \
-    "fmin %[a1].4s, %[a1].4s, %[lim].4s\n\t"                                              \
-    "fmax %[a0].4s, %[a0].4s, %[nlim].4s\n\t"                                             \
-    "fmax %[a1].4s, %[a1].4s, %[nlim].4s\n\t"                                             \
+    "fmin %[a0].4s, %[a0].4s, %T[c3].4s\n\t"                                              \
+    "fmin %[a1].4s, %[a1].4s, %T[c3].4s\n\t"                                              \
+    "fmax %[a0].4s, %[a0].4s, %U[c3].4s\n\t"                                             \
+    "fmax %[a1].4s, %[a1].4s, %U[c3].4s\n\t"                                             \
     "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
     "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
-    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
     "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
     "fmul %[y0].4s, %[a0].4s, %[a0].4s\n\t"                                               \
     "fmul %[y1].4s, %[a1].4s, %[a1].4s\n\t"                                               \
@@ -394,11 +394,11 @@ static const float ecogear_rt_tanh_k64[16] = {
     "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
     "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
     "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
-    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %S[c3].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
     "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
     "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
     "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
-    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[ta].4s, %[q0].4s, %S[c3].4s\n\t"                                              \
     "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
     "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
     "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
@@ -409,13 +409,13 @@ static const float ecogear_rt_tanh_k64[16] = {
     "fdiv %[a0].4s, %S[ta].4s, %V[ta].4s\n\t"                                             \
     "fdiv %[a1].4s, %S[tb].4s, %V[tb].4s\n\t"
 #define ECOGEAR_A64_TANH_A23 \
-    "fmin %[a2].4s, %[a2].4s, %[lim].4s\n\t"                                              \
-    "fmin %[a3].4s, %[a3].4s, %[lim].4s\n\t"                                              \
-    "fmax %[a2].4s, %[a2].4s, %[nlim].4s\n\t"                                             \
-    "fmax %[a3].4s, %[a3].4s, %[nlim].4s\n\t"                                             \
+    "fmin %[a2].4s, %[a2].4s, %T[c3].4s\n\t"                                              \
+    "fmin %[a3].4s, %[a3].4s, %T[c3].4s\n\t"                                              \
+    "fmax %[a2].4s, %[a2].4s, %U[c3].4s\n\t"                                             \
+    "fmax %[a3].4s, %[a3].4s, %U[c3].4s\n\t"                                             \
     "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
     "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
-    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
+    "ld1r {%S[c3].4s}, [%[k4]]\n\t"                                                        \
     "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
     "fmul %[y0].4s, %[a2].4s, %[a2].4s\n\t"                                               \
     "fmul %[y1].4s, %[a3].4s, %[a3].4s\n\t"                                               \
@@ -429,11 +429,11 @@ static const float ecogear_rt_tanh_k64[16] = {
     "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
     "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
     "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
-    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %S[c3].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
     "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
     "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
     "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
-    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[ta].4s, %[q0].4s, %S[c3].4s\n\t"                                              \
     "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
     "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
     "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
@@ -444,13 +444,13 @@ static const float ecogear_rt_tanh_k64[16] = {
     "fdiv %[a2].4s, %S[ta].4s, %V[ta].4s\n\t"                                             \
     "fdiv %[a3].4s, %S[tb].4s, %V[tb].4s\n\t"
 #define ECOGEAR_A64_TANH_A45 \
-    "fmin %[a4].4s, %[a4].4s, %[lim].4s\n\t"                                              \
-    "fmin %[a5].4s, %[a5].4s, %[lim].4s\n\t"                                              \
-    "fmax %[a4].4s, %[a4].4s, %[nlim].4s\n\t"                                             \
-    "fmax %[a5].4s, %[a5].4s, %[nlim].4s\n\t"                                             \
+    "fmin %[a4].4s, %[a4].4s, %T[c3].4s\n\t"                                              \
+    "fmin %[a5].4s, %[a5].4s, %T[c3].4s\n\t"                                              \
+    "fmax %[a4].4s, %[a4].4s, %U[c3].4s\n\t"                                             \
+    "fmax %[a5].4s, %[a5].4s, %U[c3].4s\n\t"                                             \
     "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
     "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
-    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
+    "ld1r {%S[c3].4s}, [%[k4]]\n\t"                                                        \
     "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
     "fmul %[y0].4s, %[a4].4s, %[a4].4s\n\t"                                               \
     "fmul %[y1].4s, %[a5].4s, %[a5].4s\n\t"                                               \
@@ -464,11 +464,11 @@ static const float ecogear_rt_tanh_k64[16] = {
     "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
     "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
     "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
-    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %S[c3].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
     "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
     "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
     "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
-    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[ta].4s, %[q0].4s, %S[c3].4s\n\t"                                              \
     "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
     "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
     "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
@@ -479,13 +479,13 @@ static const float ecogear_rt_tanh_k64[16] = {
     "fdiv %[a4].4s, %S[ta].4s, %V[ta].4s\n\t"                                             \
     "fdiv %[a5].4s, %S[tb].4s, %V[tb].4s\n\t"
 #define ECOGEAR_A64_TANH_A67 \
-    "fmin %[a6].4s, %[a6].4s, %[lim].4s\n\t"                                              \
-    "fmin %[a7].4s, %[a7].4s, %[lim].4s\n\t"                                              \
-    "fmax %[a6].4s, %[a6].4s, %[nlim].4s\n\t"                                             \
-    "fmax %[a7].4s, %[a7].4s, %[nlim].4s\n\t"                                             \
+    "fmin %[a6].4s, %[a6].4s, %T[c3].4s\n\t"                                              \
+    "fmin %[a7].4s, %[a7].4s, %T[c3].4s\n\t"                                              \
+    "fmax %[a6].4s, %[a6].4s, %U[c3].4s\n\t"                                             \
+    "fmax %[a7].4s, %[a7].4s, %U[c3].4s\n\t"                                             \
     "ld4r {%S[ta].4s - %V[ta].4s}, [%[k]]\n\t"                                            \
     "ld4r {%S[tb].4s - %V[tb].4s}, [%[k]]\n\t"                                            \
-    "ld1r {%[ea].4s}, [%[k4]]\n\t"                                                        \
+    "ld1r {%S[c3].4s}, [%[k4]]\n\t"                                                        \
     "ld1r {%[eb].4s}, [%[k4]]\n\t"                                                        \
     "fmul %[y0].4s, %[a6].4s, %[a6].4s\n\t"                                               \
     "fmul %[y1].4s, %[a7].4s, %[a7].4s\n\t"                                               \
@@ -499,11 +499,11 @@ static const float ecogear_rt_tanh_k64[16] = {
     "fmla %U[tb].4s, %[y1].4s, %[m0].s[2]\n\t"                                            \
     "fmla %V[ta].4s, %[y0].4s, %[m1].s[0]\n\t"                                            \
     "fmla %V[tb].4s, %[y1].4s, %[m1].s[0]\n\t"                                            \
-    "fmla %[ea].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
+    "fmla %S[c3].4s, %[y0].4s, %[m1].s[1]\n\t"                                             \
     "fmla %[eb].4s, %[y1].4s, %[m1].s[1]\n\t"                                             \
     "fmla %U[ta].4s, %[q0].4s, %[m0].s[3]\n\t"                                            \
     "fmla %U[tb].4s, %[q1].4s, %[m0].s[3]\n\t"                                            \
-    "fmla %V[ta].4s, %[q0].4s, %[ea].4s\n\t"                                              \
+    "fmla %V[ta].4s, %[q0].4s, %S[c3].4s\n\t"                                              \
     "fmla %V[tb].4s, %[q1].4s, %[eb].4s\n\t"                                              \
     "fmla %T[ta].4s, %[q0].4s, %U[ta].4s\n\t"                                             \
     "fmla %T[tb].4s, %[q1].4s, %U[tb].4s\n\t"                                             \
@@ -518,8 +518,7 @@ static const float ecogear_rt_tanh_k64[16] = {
  * so no store to it can be pending) */
 #define ECOGEAR_A64_TANH_TMP                                                                  \
     [y0] "=&w"(y0), [y1] "=&w"(y1), [q0] "=&w"(q0), [q1] "=&w"(q1), [ta] "=&w"(ta),         \
-        [tb] "=&w"(tb), [ea] "=&w"(ea), [eb] "=&w"(eb), [m0] "=&w"(m0), [m1] "=&w"(m1),      \
-        [lim] "=&w"(lim), [nlim] "=&w"(nlim)
+        [tb] "=&w"(tb), [eb] "=&w"(eb), [m0] "=&w"(m0), [m1] "=&w"(m1), [c3] "=&w"(c3)
 #define ECOGEAR_A64_TANH_IN                                                                   \
     [k] "r"(ecogear_rt_tanh_k64), [k4] "r"(ecogear_rt_tanh_k64 + 4)
 #define ECOGEAR_A64_FUSED_TANH 1
@@ -561,8 +560,9 @@ ECOGEAR_HOT_INLINE void ecogear_rt_block_neon(const float **w, const float *b, c
     *w = wp;
 #if ECOGEAR_A64_FUSED_TANH
     if (act_tanh != 0) {
-        float32x4_t y0, y1, q0, q1, ea, eb, m0, m1, lim, nlim;
+        float32x4_t y0, y1, q0, q1, eb, m0, m1;
         float32x4x4_t ta, tb;
+        float32x4x3_t c3; /* the fifth addend (overwritten), the clamp and its negative */
         if (wide != 0) {
             __asm__(ECOGEAR_A64_TANH_CONSTS ECOGEAR_A64_TANH_A01 ECOGEAR_A64_TANH_A23
                     ECOGEAR_A64_TANH_A45 ECOGEAR_A64_TANH_A67
