@@ -115,3 +115,5 @@ def test_target_tanh_sampled_under_qemu(target, request, tmp_path):
     assert int(stats["inputs"]) > 2.1e9 / stride  # [0, 10) and its negatives: 2.18e9
     assert int(stats["out_of_range"]) == 0 and int(stats["not_odd"]) == 0
     assert float(stats["max_abs_error"]) <= MAX_ABS_ERROR
+    if target == "aarch64":  # the tanh fused into the dense blocks: the same results
+        assert int(stats["fused_differs"]) == 0

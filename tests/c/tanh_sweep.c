@@ -1,7 +1,10 @@
 /* Sweeps float32 bit patterns of [0, 10) with a stride, and their negatives, through
  * ecogear_rt_tanh_inplace (whatever path the build selects: NEON, SSE2 or scalar) and prints
  * the largest |y - tanh(x)| against double-precision libm tanh, plus counts of outputs
- * outside [-1, 1] and of odd-symmetry breaks. Usage: tanh_sweep STRIDE */
+ * outside [-1, 1] and of odd-symmetry breaks. Where the tanh is also fused into the dense
+ * blocks (AArch64, GCC), every input goes through that path too, by identity weights (a
+ * 32-wide and a 16-wide block), and the count of outputs that differ from the pass's is
+ * printed. Usage: tanh_sweep STRIDE */
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -9,6 +12,10 @@
 #include <string.h>
 
 #include "ecogear_kernels.h"
+
+#if ECOGEAR_A64_FUSED_TANH
+static float w32[32 * 32], w16[16 * 16], zero[32]; /* blocked: 32 (16) weights per input */
+#endif
 
 int main(int argc, char **argv)
 {
@@ -19,6 +26,16 @@ int main(int argc, char **argv)
     double worst = 0.0, worst_x = 0.0;
     long n = 0, out_of_range = 0, not_odd = 0;
     int k;
+#if ECOGEAR_A64_FUSED_TANH
+    long fused_differs = 0;
+    float xin[32], f32[32], f16[16];
+    for (k = 0; k < 32; ++k) {
+        w32[k * 32 + k] = 1.0f; /* y = tanh(0 + 1 x_k + 0 x_j ...): exactly tanh(x_k) */
+    }
+    for (k = 0; k < 16; ++k) {
+        w16[k * 16 + k] = 1.0f;
+    }
+#endif
     if (stride == 0) {
         return 2;
     }
@@ -33,6 +50,17 @@ int main(int argc, char **argv)
         }
         ecogear_rt_tanh_inplace(y, 16);
         ecogear_rt_tanh_inplace(z, 16);
+#if ECOGEAR_A64_FUSED_TANH
+        for (k = 0; k < 16; ++k) {
+            xin[k] = x[k];
+            xin[16 + k] = -x[k];
+        }
+        ecogear_rt_dense_tanh(w32, zero, xin, f32, 32, 32);
+        ecogear_rt_dense_tanh(w16, zero, x, f16, 16, 16);
+        for (k = 0; k < 16; ++k) { /* as values: the fused path gives +0 for -0 (0 + -0) */
+            fused_differs += (f32[k] != y[k]) + (f32[16 + k] != z[k]) + (f16[k] != y[k]);
+        }
+#endif
         for (k = 0; k < 16; ++k) {
             const double e = fabs((double)y[k] - tanh((double)x[k]));
             if (e > worst) {
@@ -44,7 +72,11 @@ int main(int argc, char **argv)
         }
         n += 32;
     }
-    printf("inputs %ld max_abs_error %.9g at %.9g out_of_range %ld not_odd %ld\n", n, worst,
+    printf("inputs %ld max_abs_error %.9g at %.9g out_of_range %ld not_odd %ld", n, worst,
            worst_x, out_of_range, not_odd);
+#if ECOGEAR_A64_FUSED_TANH
+    printf(" fused_differs %ld", fused_differs);
+#endif
+    printf("\n");
     return 0;
 }
