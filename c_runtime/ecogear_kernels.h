@@ -50,6 +50,13 @@
 #else
 #define ECOGEAR_A64 0
 #endif
+/* AArch64 with GCC: the tanh fused into the dense blocks (ecogear_rt_block_neon); clang 14
+ * takes no register tuple (float32x4x4_t) as an asm operand, and keeps the tanh pass. */
+#if ECOGEAR_A64 && defined(__GNUC__) && !defined(__clang__)
+#define ECOGEAR_A64_FUSED_TANH 1
+#else
+#define ECOGEAR_A64_FUSED_TANH 0
+#endif
 #if ECOGEAR_USE_NEON && !ECOGEAR_A64
 /* v + a * b (by lane): VMLA, a multiply then an add (ARMv7 has no by-lane VFMA) */
 #define ECOGEAR_VMLAQ(v, a, b) vmlaq_f32((v), (a), (b))
@@ -362,13 +369,14 @@ static const float ecogear_rt_tanh_k64[16] = {
     ECOGEAR_TANH_A11, ECOGEAR_TANH_A13, ECOGEAR_TANH_B2, ECOGEAR_TANH_B6, ECOGEAR_TANH_CLAMP,
     -ECOGEAR_TANH_CLAMP};
 
-#if !defined(__clang__) /* clang 14 takes no register tuple (float32x4x4_t) as an operand */
+#if ECOGEAR_A64_FUSED_TANH
 /* tanh of a dense block's accumulators in place, the tanh pass's instructions
  * (ecogear_rt_tanh_inplace) on registers: neither stored nor reloaded. One asm statement
- * per block, which loads the multipliers (m0, m1) and the clamps (lim, nlim) itself, so none
- * is live across the dense layer, and every register is the compiler's choice (a fixed one
- * would cost a copy of each accumulator it held). FMLA overwrites its addend, so the five
- * addends are loaded afresh for each quad (LD4R into a tuple, LD1R). One macro per pair of
+ * per block, which loads the multipliers (m0, m1: LDP) and, by one LD3R into c3, the clamps
+ * with the fifth addend itself, so none is live across the dense layer, and every register
+ * is the compiler's choice (a fixed one would cost a copy of each accumulator it held). FMLA
+ * overwrites its addend, so the addends are loaded afresh for each quad (LD4R into a tuple,
+ * LD1R; the first pair's fifth comes with the LD3R). One macro per pair of
  * accumulators (operands a0-a7): MISRA C 20.7 forbids pasting a macro parameter into the
  * assembly text. */
 #define ECOGEAR_A64_TANH_CONSTS                                                               \
@@ -521,11 +529,7 @@ static const float ecogear_rt_tanh_k64[16] = {
         [tb] "=&w"(tb), [eb] "=&w"(eb), [m0] "=&w"(m0), [m1] "=&w"(m1), [c3] "=&w"(c3)
 #define ECOGEAR_A64_TANH_IN                                                                   \
     [k] "r"(ecogear_rt_tanh_k64), [k4] "r"(ecogear_rt_tanh_k64 + 4)
-#define ECOGEAR_A64_FUSED_TANH 1
 #endif
-#endif
-#ifndef ECOGEAR_A64_FUSED_TANH
-#define ECOGEAR_A64_FUSED_TANH 0
 #endif
 
 /* y = b + W [xa; xb] for one block of 32 (wide) or 16 outputs, the accumulators in
@@ -1116,13 +1120,8 @@ ECOGEAR_HOT_INLINE void ecogear_rt_tanh_inplace(float *y, int32_t n)
 #endif
 }
 
-#ifndef ECOGEAR_A64_FUSED_TANH /* no NEON: the tanh pass */
-#define ECOGEAR_A64_FUSED_TANH 0
-#endif
-
-/* y = tanh(b + W [xa; xb]): on AArch64 with GCC the tanh in each block's registers (no
- * store and reload, no loop of its own: 58 fewer instructions per call for the 2 x 64
- * network), elsewhere the dense layer, then the tanh pass. */
+/* y = tanh(b + W [xa; xb]): where ECOGEAR_A64_FUSED_TANH the tanh in each block's registers
+ * (no store and reload, no loop of its own), elsewhere the dense layer, then the tanh pass. */
 ECOGEAR_HOT_INLINE void ecogear_rt_dense2_tanh(const float *w, const float *b, const float *xa,
                                           int32_t na, const float *xb, int32_t nb, float *y,
                                           int32_t n_out16)
