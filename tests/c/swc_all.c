@@ -44,16 +44,7 @@ int main(int argc, char **argv)
         if (!read_floats(speed, N) || !read_floats(accel, N) || !read_floats(grade, N)) {
             return 2;
         }
-        memcpy(STATE.Preview_speed_mps, speed, sizeof speed);
-        memcpy(STATE.Preview_accel_mps2, accel, sizeof accel);
-        memcpy(STATE.Preview_grade, grade, sizeof grade);
-        STATE.CurrentGear_gear = (sint32)gear;
-        STATE.ret_Preview_speed_mps = RTE_E_OK;
-        STATE.ret_Preview_accel_mps2 = RTE_E_OK;
-        STATE.ret_Preview_grade = RTE_E_OK;
-        STATE.ret_CurrentGear_gear = RTE_E_OK;
-        STATE.writes_NextGear_gear = 0;
-        STATE.writes_Status_status = 0;
+        ecogear_rte_test_deliver(speed, accel, grade, (sint32)gear);
         ecogear_swc_Run();
         if (STATE.writes_Status_status != 1) {
             return 3;

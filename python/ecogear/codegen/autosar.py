@@ -44,6 +44,25 @@ class Port:
     elements: tuple[Element, ...]
     init: int = 0  # a P-port's initial value
 
+    @property
+    def interface_name(self) -> str:
+        return self.interface.rsplit("/", 1)[1]
+
+
+@dataclass(frozen=True)
+class RteCall:
+    """One Rte_ call of the runnable: Rte_Read/Rte_Write_PORT_ELEMENT, or Rte_Prm for the
+    calibration."""
+    port: str
+    element: str
+    read: bool
+    window: bool  # an array of N float32 (else one sint32, or the calibration struct)
+    kind: str  # Read, Write or Prm
+
+    @property
+    def name(self) -> str:
+        return f"Rte_{self.kind}_{self.port}_{self.element}"
+
 
 def autosar_context(ctx: dict) -> dict:
     """The component's names, ports and calls, for the ARXML, the runnable and the test RTE."""
@@ -73,17 +92,13 @@ def autosar_context(ctx: dict) -> dict:
              Port("Status", False, f"{ifs}/{p}_StatusIf", (Element(
                  "status", sint32, "the call's status: 0 OK, 1 HELD, 2 SHIELDED, -1 ERR_ARG",
                  False),), init=1)]
-    interfaces = {}
-    for port in ports:
-        interfaces[port.interface] = {"name": port.interface.rsplit("/", 1)[1],
-                                      "elements": port.elements}
-    calls = [{"name": f"Rte_{'Read' if port.required else 'Write'}_{port.name}_{e.name}",
-              "read": port.required, "window": e.window, "port": port.name, "element": e.name}
+    # one port per interface but the gear's, which CurrentGear and NextGear share
+    interfaces = list({port.interface: port for port in ports}.values())
+    calls = [RteCall(port.name, e.name, port.required, e.window,
+                     "Read" if port.required else "Write")
              for port in ports for e in port.elements]
-    cal = ctx["calibration"]
-    if cal:
-        calls.append({"name": "Rte_Prm_Calibration_cal", "read": True, "window": False,
-                      "port": "Calibration", "element": "cal"})
+    if ctx["calibration"]:
+        calls.append(RteCall("Calibration", "cal", True, False, "Prm"))
     swc = f"{p}_swc"
     swc_path = f"{pkg}/SwComponentTypes/{swc}"
     sources = [f"{p}_swc.c", f"{p}_controller.c"]
@@ -97,11 +112,7 @@ def autosar_context(ctx: dict) -> dict:
         "float32": f"{PLATFORM}/float32", "sint32": sint32, "swc": swc, "swc_path": swc_path,
         "swc_cal": f"{p}_cal_params", "behavior": f"{swc_path}/Behavior",
         "runnable": f"{p}_swc_Run", "cal_type": f"{p}_CalType", "cal_if": f"{p}_CalIf",
-        "ports": [{"name": x.name, "required": x.required, "interface": x.interface,
-                   "elements": [e.name for e in x.elements], "init": x.init} for x in ports],
-        "interfaces": [{"name": i["name"],
-                        "elements": [{"name": e.name, "type": e.type, "desc": e.desc}
-                                     for e in i["elements"]]} for i in interfaces.values()],
+        "ports": ports, "interfaces": interfaces,
         "rte_calls": calls, "sources": sources, "what": what[0].upper() + what[1:],
         "platform_types": [{"name": a, "bits": b, "encoding": c, "native": d}
                            for a, b, c, d in PLATFORM_TYPES],
