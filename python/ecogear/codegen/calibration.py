@@ -43,14 +43,16 @@ def _number(lit: str) -> str:
 def cal_context(ctx: dict) -> dict:
     """The calibration's fields with their initial values (C literals and plain numbers),
     and what the decision routines pass along: `cal_param`, the extra parameter of every
-    function that reads the calibration, and `cal_arg`, its argument ("" without)."""
+    function that reads the calibration, `cal_arg`, its argument, and `cal_own`, the
+    argument that passes the routine's own PREFIX_calibration ("" without)."""
     if not ctx["calibration"]:
-        return {"cal_fields": [], "cal_param": "", "cal_arg": ""}
+        return {"cal_fields": [], "cal_param": "", "cal_arg": "", "cal_own": ""}
     fields = []
     for f in CAL_FIELDS[ctx["controller"]]:
         v = ctx[f.key]
         c = str(v) if f.ctype == "int32_t" else f"{str(v).rstrip('f')}f"
         fields.append({"name": f.name, "ctype": f.ctype, "desc": f.desc, "value_c": c,
                        "value": _number(v), "float": f.ctype == "float"})
-    return {"cal_fields": fields, "cal_param": f", const volatile {ctx['prefix']}_cal *cal",
-            "cal_arg": ", cal"}
+    p = ctx["prefix"]
+    return {"cal_fields": fields, "cal_param": f", const volatile {p}_cal *cal",
+            "cal_arg": ", cal", "cal_own": f", &{p}_calibration"}
