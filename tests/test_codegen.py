@@ -21,6 +21,7 @@ from ecogear.nn.artifacts import load_model
 from ecogear.nn.controller import NNController
 from ecogear.nn.features import window_features
 from ecogear.problem import CycleProblem, costs_from
+from ecogear.problems import of_config
 from ecogear.sim import simulate
 from ecogear.vehicle import Vehicle
 
@@ -372,7 +373,8 @@ def test_selftest_bound_scales_with_the_output_weights(tmp_path):
         net.linear_layers()[-1].bias.mul_(30.0)
     big = tmp_path / "van_big"
     cfg = config_from_dict(manifest["config"], "manifest", small)
-    save_artifacts(big, net, cfg, manifest["training"])
+    save_artifacts(big, net, cfg, manifest["training"],
+                   of_config(cfg).manifest_section(cfg, manifest["training"]))
     out = tmp_path / "gen"
     r = run_cli("ecogear-codegen", "--model", str(big), "--target", "host", "--out", str(out),
                 "--build")

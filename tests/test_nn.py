@@ -216,7 +216,7 @@ def test_save_refuses_file_target(tmp_path):
     f = tmp_path / "f"
     f.write_text("x")
     with pytest.raises(EcogearError, match=r"--out: .*/f exists and is not a folder"):
-        save_artifacts(f, GearNet(SPEC), load_config(), {})
+        save_artifacts(f, GearNet(SPEC), load_config(), {}, {})
     assert f.read_text() == "x"
 
 

@@ -20,7 +20,25 @@ def _parser(prog: str, description: str) -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace) -> Config:
-    return load_config(args.config, args.preset)
+    cfg = load_config(args.config, args.preset)
+    kind = getattr(args, "problem", None)
+    if kind is not None and kind != cfg.problem.kind:
+        import dataclasses
+
+        from .config import _validate
+
+        cfg = dataclasses.replace(cfg, problem=dataclasses.replace(cfg.problem, kind=kind))
+        _validate(cfg, f"--problem {kind}")
+    return cfg
+
+
+def _problem_arg(p: argparse.ArgumentParser) -> None:
+    from .config import PROBLEM_KINDS
+
+    p.add_argument("--problem", choices=PROBLEM_KINDS,
+                   help="which MPC: gearshift (the gear over a given speed trace, the paper's) "
+                        "or ecodrive (speed within a band and the gear together along "
+                        "distance); overrides problem.kind of the config")
 
 
 def _run(prog: str, body: Callable[[], int | None]) -> int:
@@ -99,6 +117,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--preview", choices=PREVIEW_MODELS,
                    help="train for this preview (overrides preview.model of the config)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _problem_arg(p)
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -106,7 +125,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         import signal
 
         from .nn.artifacts import save_artifacts
-        from .nn.train import TrainingInterrupted, train
+        from .nn.train import TrainingInterrupted
+        from .problems import of_config
 
         cfg = _config(args)
         if args.epochs is not None:
@@ -130,23 +150,21 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         def on_term(signum: int, frame: object) -> None:
             raise KeyboardInterrupt
 
+        problem = of_config(cfg)
         previous = signal.signal(signal.SIGTERM, on_term)  # kill: same clean stop as Ctrl-C
         try:
-            result = train(cfg, show_progress=not args.no_progress, checkpoint=checkpoint,
-                           resume=args.resume)
+            result = problem.train(cfg, not args.no_progress, checkpoint, args.resume)
         except TrainingInterrupted as e:
             print(f"ecogear-train: interrupted; {e.epoch} of {cfg.training.epochs} epochs are "
                   f"in {checkpoint}, continue with --resume", file=sys.stderr)
             return 130
         finally:
             signal.signal(signal.SIGTERM, previous)
-        manifest = save_artifacts(out, result.net, cfg, result.metrics)
+        manifest = save_artifacts(out, result.net, cfg, result.metrics,
+                                  problem.manifest_section(cfg, result.metrics))
         checkpoint.unlink(missing_ok=True)
         m = result.metrics
-        print(f"trained {m['epochs'] + m['rollout_epochs']} epochs on {m['windows']} windows "
-              f"for the {m['preview']['model']} preview in {m['seconds']:.1f} s; shift margin "
-              f"{m['shift_margin']:g}; closed-loop gap to perfect-preview dp on "
-              f"{m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
+        print(problem.summary(m))
         f = m["motor_fit"]
         print(f"motor polynomial fit to {cfg.motor.map_csv or 'the loss-model map'}: RMS "
               f"{f['rms_error_w']:.0f} W ({100 * f['rms_rel_error']:.2f} % of RMS power), worst "

@@ -106,6 +106,46 @@ class ProblemConfig:
     shift_cost_j: float = _nonneg(default=1500.0)
     # After a shift the gear is held for at least this long (0 = off).
     min_dwell_s: float = _nonneg(default=0.0)
+    # Which MPC: "gearshift" (the paper's: the gear over a given speed trace, in time steps)
+    # or "ecodrive" (speed within a band and gear together along distance, [ecodrive]).
+    kind: str = "gearshift"
+
+
+PROBLEM_KINDS = ("gearshift", "ecodrive")
+
+
+@dataclass(frozen=True)
+class EcoDriveConfig:
+    """The eco-drive MPC (predictive cruise with predictive shifting, ecogear.ecodrive): the
+    speed may move within a band around the set speed and the gear is chosen with it, from
+    the slope and speed limits of the road ahead (an ADASIS-like horizon), along distance.
+    VECTO's PCC defaults: 8 km/h under and 5 km/h over the set speed, never below 50 km/h,
+    1,500 m of preview."""
+
+    step_m: float = _pos(default=50.0)
+    horizon_m: float = _pos(default=1500.0)
+    set_speed_kmh: float = _pos(default=80.0)
+    under_kmh: float = _nonneg(default=8.0)
+    over_kmh: float = _nonneg(default=5.0)
+    min_speed_kmh: float = _pos(default=50.0)
+    # The exact DP's speed grid, and how far below the band it reaches (a climb beyond the
+    # vehicle's power drags the speed below the band; going there by choice costs the band
+    # penalty per m/s under the band and step).
+    grid_kmh: float = _pos(default=0.5)
+    grid_slack_kmh: float = _nonneg(default=12.0)
+    band_penalty_j_per_mps: float = _nonneg(default=1.0e6)
+    # Weight of trip time in the cost (W: joules per second); 0 derives it: the weight at
+    # which steady cruising at the set speed on a flat road is optimal (ecodrive.physics).
+    # Evaluation finds it per route so that the trip time equals cruise control's; training
+    # draws it from this span of factors on that derived weight (at each window's set speed).
+    time_weight_w: float = _nonneg(default=0.0)
+    time_weight_span: tuple[float, ...] = _pos(default=(0.6, 1.6))
+    # The kinetic energy at the end of a window is worth this many joules per joule (the
+    # MPC's terminal value; a mission books its end's kinetic energy at face value).
+    terminal_ke_weight: float = _nonneg(default=1.0)
+    # The routes the network trains on (besides its synthetic hills) and is evaluated on.
+    training_routes: tuple[str, ...] = ("epa55",)
+    routes: tuple[str, ...] = ("epa55", "epa65", "longhaul-hills", "longhaul-traffic")
 
 
 @dataclass(frozen=True)
@@ -215,6 +255,7 @@ class Config:
     preview: PreviewConfig = field(default_factory=PreviewConfig)
     rules: RulesConfig = field(default_factory=RulesConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
+    ecodrive: EcoDriveConfig = field(default_factory=EcoDriveConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     codegen: CodegenConfig = field(default_factory=CodegenConfig)
     # Directory that relative paths (motor.map_csv) are resolved against.
@@ -232,31 +273,39 @@ class Config:
         d.pop("base_dir")
         return d
 
+    def _hashed(self) -> dict[str, Any]:
+        """to_dict() without what cannot matter: for the gear-only problem the eco-drive
+        section and the problem's kind (so its digests are those from before eco-drive
+        existed); a user map's loss-model fields, which the map replaces."""
+        d = self.to_dict()
+        if self.problem.kind == "gearshift":
+            d.pop("ecodrive")
+            d["problem"].pop("kind")
+        if self.motor.map_csv:
+            for name in LOSS_MODEL_FIELDS:
+                d["motor"].pop(name)
+        return d
+
     def physics_digest(self) -> str:
         """SHA-256 of what a generated DP routine's decisions depend on: the vehicle, the
         motor (a user map by its contents, not its name), the problem, the preview and the
         input guard; not the symbol prefix, the training or the window cycles. What
         PREFIX_model_hash returns for a DP routine ("dp:" and this), so a library is checked
         against a config without the code generator."""
-        d = self.to_dict()
-        motor = d["motor"]
+        d = self._hashed()
         if self.motor.map_csv:
-            for name in LOSS_MODEL_FIELDS:
-                motor.pop(name)
-            motor["map_csv"] = hashlib.sha256(
+            d["motor"]["map_csv"] = hashlib.sha256(
                 (Path(self.base_dir) / self.motor.map_csv).read_bytes()).hexdigest()
         keep = {k: d[k] for k in ("vehicle", "motor", "problem", "preview")}
+        if "ecodrive" in d:
+            keep["ecodrive"] = d["ecodrive"]
         keep["max_accel_mps2"] = self.codegen.max_accel_mps2
         return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()
 
     def digest(self) -> str:
         """SHA-256 of the canonical JSON of every field that matters (base_dir excluded; the
         loss-model fields too when a user map replaces the loss model)."""
-        d = self.to_dict()
-        if self.motor.map_csv:
-            for name in LOSS_MODEL_FIELDS:
-                d["motor"].pop(name)
-        blob = json.dumps(d, sort_keys=True).encode()
+        blob = json.dumps(self._hashed(), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
 
@@ -413,6 +462,11 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
             f"{src}: vehicle.gear_ratios: must be in descending order (1st gear first), "
             f"got {list(cfg.vehicle.gear_ratios)}"
         )
+    if cfg.problem.kind not in PROBLEM_KINDS:
+        raise EcogearError(f"{src}: problem.kind: unknown problem {cfg.problem.kind!r} "
+                           f"(known: {', '.join(PROBLEM_KINDS)})")
+    if cfg.problem.kind == "ecodrive":
+        _validate_ecodrive(cfg, src)
     if (why := prefix_problem(cfg.codegen.prefix)) is not None:
         raise EcogearError(f"{src}: codegen.prefix: {why}")
     if cfg.preview.model not in PREVIEW_MODELS:
@@ -434,6 +488,21 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
                 raise EcogearError(f"{src}: {key}: {name!r} is neither a bundled cycle "
                                    f"({', '.join(BUNDLED)}) nor a CSV file (relative to the "
                                    "config file)")
+
+
+def _validate_ecodrive(cfg: Config, src: str) -> None:
+    e = cfg.ecodrive
+    steps = e.horizon_m / e.step_m
+    if abs(steps - round(steps)) > 1e-9 or not 2 <= round(steps) <= 64:
+        raise EcogearError(f"{src}: ecodrive.horizon_m: must be 2 to 64 whole steps of "
+                           f"ecodrive.step_m = {e.step_m:g} m, got {e.horizon_m:g} m")
+    if e.min_speed_kmh >= e.set_speed_kmh:
+        raise EcogearError(f"{src}: ecodrive.min_speed_kmh: must be below set_speed_kmh "
+                           f"({e.set_speed_kmh:g}), got {e.min_speed_kmh:g}")
+    lo_hi = e.time_weight_span
+    if len(lo_hi) != 2 or not 0 < lo_hi[0] < lo_hi[1]:
+        raise EcogearError(f"{src}: ecodrive.time_weight_span: expected [low, high] with "
+                           f"0 < low < high, got {list(lo_hi)}")
 
 
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:

@@ -53,7 +53,10 @@ ROUTE_FILES = {"regional": "regional.vdri", "longhaul-hills": "longhaul_hills.vd
 # The EPA Phase 2 highway cruise cycles (40 CFR 1037.510): a speed setpoint in mph over the
 # grade profile of 40 CFR 1037 Appendix IV along distance.
 EPA_CRUISE_MPH = {"epa55": 55.0, "epa65": 65.0}
-ROUTES = (*ROUTE_FILES, *EPA_CRUISE_MPH)
+# The same Appendix IV road driven the other way (its climbs are the descents, up to -5 %),
+# at the 65 mph limit: an eco-drive route the network never trains on.
+EPA_RETURN = {"epa65-return": 65.0}
+ROUTES = (*ROUTE_FILES, *EPA_CRUISE_MPH, *EPA_RETURN)
 BUNDLED = ("nedc", *TRACE_FILES, *ROUTES)
 MPH = 0.44704  # m/s
 MAX_ACCEL_MPS2 = 10.0  # beyond it a cycle (or a recorded prediction) is refused
@@ -214,9 +217,11 @@ def load_route(spec: str):
     """A bundled route by name, or a route file (VECTO format)."""
     from .route import Route, parse_route_csv
 
-    if spec in EPA_CRUISE_MPH:
+    if spec in EPA_CRUISE_MPH or spec in EPA_RETURN:
         dist, grade = epa_grade_profile()
-        v = EPA_CRUISE_MPH[spec] * MPH
+        if spec in EPA_RETURN:
+            dist, grade = dist[-1] - dist[::-1], -grade[::-1]
+        v = {**EPA_CRUISE_MPH, **EPA_RETURN}[spec] * MPH
         return Route(spec, dist, np.full(len(dist), v), grade, np.zeros(len(dist)), flying=True)
     if spec in ROUTE_FILES:
         return parse_route_csv(_data("routes", ROUTE_FILES[spec]), name=spec)

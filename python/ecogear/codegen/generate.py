@@ -13,7 +13,6 @@ from pathlib import Path
 from ..config import Config
 from ..errors import EcogearError
 from .dp import render_dp
-from .nn import render
 from .output import write
 from .targets import TARGETS
 
@@ -39,9 +38,14 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
     if controller == "dp":
         assert cfg is not None
         files, stamp = render_dp(cfg, prefix, command, bench_cycles, formats, calibration)
-    else:
+    else:  # the network of the problem the model folder was trained for
         assert model_dir is not None
-        files, stamp = render(model_dir, prefix, command, bench_cycles, formats, calibration)
+        from ..nn.manifest import read_manifest
+        from ..problems import of_manifest
+
+        routine = of_manifest(read_manifest(model_dir, only=()))
+        files, stamp = routine.render(model_dir, prefix, command, bench_cycles, formats,
+                                      calibration)
     stamp["target"] = target
     if formats:
         stamp["formats"] = list(formats)

@@ -7,6 +7,11 @@ the graph input to the outputs and accepts exactly the chain the exporter writes
 
     x -> Gemm -> Tanh -> ... -> Gemm -> Reshape(-1, N, G) = logits -> Mul(K) -> Softmax = b
 
+or, with C continuous outputs per step (the eco-drive problem's end speed),
+
+    ... -> Gemm -> Reshape(-1, N, G + C) -> Split(axis 2: G, C) -> logits -> Mul -> Softmax
+                                                                 -> u (a graph output)
+
 Any node off that chain, an op in the wrong place, a Mul that is not a scalar right before
 the Softmax, or a Softmax on another axis is refused by name: nothing is skipped or guessed.
 """
@@ -36,6 +41,7 @@ class GraphIR:
     num_gears: int
     softargmax_k: float
     num_inputs: int
+    continuous: int = 0  # raw continuous outputs per step after each pair (graph output u)
 
 
 def _node_name(node: onnx.NodeProto) -> str:
@@ -117,7 +123,7 @@ def _gemm(g: _Graph, node: onnx.NodeProto, x: str) -> tuple[np.ndarray, np.ndarr
     return np.ascontiguousarray(w), b.reshape(-1)
 
 
-SUPPORTED = ("Gemm", "Tanh", "Reshape", "Mul", "Softmax")
+SUPPORTED = ("Gemm", "Tanh", "Reshape", "Split", "Mul", "Softmax")
 
 
 def read_graph(model: onnx.ModelProto, where: str) -> GraphIR:
@@ -151,8 +157,24 @@ def read_graph(model: onnx.ModelProto, where: str) -> GraphIR:
     if len(shape) != 3 or shape[0] not in (-1, 0) or min(shape[1:]) <= 0:
         g.fail(f"{_node_name(node)}: expected shape (-1, N, G), got {shape}")
     logits = node.output[0]
+    continuous, cont_out = 0, None
     mul = g.next_node(logits)
-    g.expect(mul, ("Mul",), "Reshape")
+    g.expect(mul, ("Mul", "Split"), "Reshape")
+    assert mul is not None
+    if mul.op_type == "Split":  # the pair's logits, then the continuous outputs u
+        split = mul
+        sizes = [int(s) for s in g.const(split, 1, "split").reshape(-1)]
+        axis = _attrs(split).get("axis", 0)
+        if axis not in (2, -1) or len(sizes) != 2 or len(split.output) != 2 \
+                or min(sizes) <= 0 or sum(sizes) != shape[2]:
+            g.fail(f"{_node_name(split)}: expected a split of the last axis into the pair's "
+                   f"G logits and the continuous outputs, got axis {axis}, sizes {sizes}")
+        shape[2], continuous = sizes
+        logits, cont_out = split.output
+        if g.next_node(cont_out, allow_end=True) is not None:
+            g.fail(f"{_node_name(split)}: its second output must be a graph output")
+        mul = g.next_node(logits)
+        g.expect(mul, ("Mul",), "Split")
     assert mul is not None
     other = [i for i, name in enumerate(mul.input) if name != logits]
     if len(other) != 1:
@@ -179,19 +201,23 @@ def read_graph(model: onnx.ModelProto, where: str) -> GraphIR:
         g.fail(f"{_node_name(off[0])} is not on the supported chain "
                "(Gemm, Tanh, ..., Gemm, Reshape, Mul, Softmax)")
     outputs = {o.name for o in model.graph.output}
-    if outputs != {logits, soft.output[0]}:
-        g.fail(f"graph outputs {sorted(outputs)}: expected the Reshape output {logits!r} and "
-               f"the Softmax output {soft.output[0]!r}")
+    want = {logits, soft.output[0]} | ({cont_out} if cont_out else set())
+    if outputs != want:
+        g.fail(f"graph outputs {sorted(outputs)}: expected the logits {logits!r}, "
+               f"the Softmax output {soft.output[0]!r}"
+               + (f" and the continuous outputs {cont_out!r}" if cont_out else ""))
     horizon, gears = shape[1], shape[2]
-    if layers[-1].weight.shape[0] != horizon * gears:
-        g.fail(f"output size {layers[-1].weight.shape[0]} != N*G = {horizon * gears}")
+    per_step = gears + continuous
+    if layers[-1].weight.shape[0] != horizon * per_step:
+        what = "N*(G+C)" if continuous else "N*G"
+        g.fail(f"output size {layers[-1].weight.shape[0]} != {what} = {horizon * per_step}")
     if layers[0].weight.shape[1] != num_inputs:
         g.fail(f"first Gemm takes {layers[0].weight.shape[1]} inputs, the graph input has "
                f"{num_inputs}")
     for a, b in zip(layers, layers[1:], strict=False):
         if a.weight.shape[0] != b.weight.shape[1]:
             g.fail("layer sizes do not chain")
-    return GraphIR(layers, horizon, gears, k, num_inputs)
+    return GraphIR(layers, horizon, gears, k, num_inputs, continuous)
 PAD = 16  # outputs are padded to this; the kernels' blocks are 32 wide, the last maybe 16
 BLOCK = 32
 

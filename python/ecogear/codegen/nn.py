@@ -31,7 +31,7 @@ from .context import (
     physics_context,
     with_prefix,
 )
-from .ir import GraphIR, blocked, pad, padded, read_graph
+from .ir import Dense, GraphIR, blocked, pad, padded, read_graph
 from .output import inputs_digest
 from .templates import render_files
 
@@ -44,27 +44,26 @@ TOL_HIDDEN = 2e-6
 TOL_MARGIN = 1e-5
 
 
-def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_dir: Path,
-             command: str) -> dict:
-    n, g = ir.horizon, ir.num_gears
-    use_grade = bool(manifest["network"]["use_grade"])
-    want = (3 if use_grade else 2) * n + g
-    if ir.num_inputs != want:
-        raise EcogearError(f"{model_dir}/model.onnx: input size {ir.num_inputs}, the manifest's "
-                           f"network needs {want} ({'3' if use_grade else '2'}N+G)")
+def layers_context(ir: GraphIR, layout: list[dict], where: str, rows: int | None = None
+                   ) -> dict:
+    """The hidden layers in the kernels' blocked layout, layer 1's one-hot gear columns folded
+    into one bias row per gear (the input segment named gear_onehot, wherever the layout puts
+    it; the other columns keep their order), and the output layer row-major: its first `rows`
+    rows (all by default; a routine that computes only the first step's outputs needs no
+    more)."""
     if ir.layers[0].activation == "none" or len(ir.layers) < 2:
-        raise EcogearError(f"{model_dir}/model.onnx: need at least one hidden layer")
-    hidden = []
+        raise EcogearError(f"{where}: need at least one hidden layer")
+    seg = {d["name"]: d for d in layout}
+    gear = seg["gear_onehot"]
+    g0, g = gear["offset"], gear["size"]
+    hidden: list[dict[str, Any]] = []
     for i, layer in enumerate(ir.layers[:-1]):
         w = layer.weight
         entry: dict[str, Any] = {"n_out": w.shape[0], "n_pad": padded(w.shape[0]),
                                  "act": layer.activation}
         if i == 0:
-            # input layout: speed[N], accel[N], gear one-hot[G], then grade[N] if used
-            cols = w[:, : 2 * n]
-            if use_grade:
-                cols = np.concatenate([cols, w[:, 2 * n + g:]], axis=1)
-            gear_bias = [pad(layer.bias + w[:, 2 * n + k]) for k in range(g)]
+            cols = np.concatenate([w[:, :g0], w[:, g0 + g:]], axis=1)
+            gear_bias = [pad(layer.bias + w[:, g0 + k]) for k in range(g)]
             entry["gear_bias_text"] = [", ".join(lit(v) for v in row) for row in gear_bias]
         else:
             cols = w
@@ -75,26 +74,44 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
         bw = blocked(cols)
         entry.update(n_in=cols.shape[1], w_size=bw.size, w_text=lits(bw))
         hidden.append(entry)
-    last = ir.layers[-1]
+    full = ir.layers[-1]
+    last = Dense(full.weight[:rows], full.bias[:rows], full.activation)
     last_in = hidden[-1]["n_pad"]
-    w_out = np.zeros((n * g, last_in), np.float32)
+    w_out = np.zeros((last.weight.shape[0], last_in), np.float32)
     w_out[:, : last.weight.shape[1]] = last.weight
-    margin = float(manifest["controller"]["shift_margin"])
-    ctx = physics_context(cfg, vehicle, manifest["preview"], n, g, manifest["weights_sha256"],
-                          manifest["config_sha256"], command)
-    ctx.update({
-        "controller": "nn", "use_grade": use_grade,
-        "margin": margin, "margin_lit": lit(margin), "num_inputs": ir.num_inputs,
-        "hidden": hidden, "last_in": last_in,
+    return {
+        "hidden": hidden, "last_in": last_in, "out_rows": len(w_out),
         "layers_desc": "x".join(str(h["n_out"]) for h in hidden) + f" {hidden[0]['act']}",
         "w_out_text": [", ".join(lit(x) for x in row) for row in w_out],
         "b_out_text": lits(last.bias),
-        "b_first_text": [", ".join(lit(v) for v in with_margin(last.bias[:g], cur, margin))
-                         for cur in range(g)],
         "tol_logit": format(TOL_LOGIT, "g"), "tol_hidden": format(TOL_HIDDEN, "g"),
-        "tol_margin": format(TOL_MARGIN, "g"),
         "tol_rows": ", ".join(lit(TOL_LOGIT + TOL_HIDDEN * float(np.abs(row).sum()))
                               for row in last.weight),
+    }
+
+
+def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_dir: Path,
+             command: str) -> dict:
+    n, g = ir.horizon, ir.num_gears
+    use_grade = bool(manifest["network"]["use_grade"])
+    want = (3 if use_grade else 2) * n + g
+    if ir.num_inputs != want:
+        raise EcogearError(f"{model_dir}/model.onnx: input size {ir.num_inputs}, the manifest's "
+                           f"network needs {want} ({'3' if use_grade else '2'}N+G)")
+    spec = NetSpec(n, g, (), 1.0, use_grade)
+    layers = layers_context(ir, spec.input_layout(), f"{model_dir}/model.onnx")
+    last = ir.layers[-1]
+    margin = float(manifest["controller"]["shift_margin"])
+    ctx = physics_context(cfg, vehicle, manifest["preview"], n, g, manifest["weights_sha256"],
+                          manifest["config_sha256"], command)
+    ctx.update(layers)
+    ctx.update({
+        "controller": "nn", "use_grade": use_grade,
+        "margin": margin, "margin_lit": lit(margin), "num_inputs": ir.num_inputs,
+        "has_b_first": True,
+        "b_first_text": [", ".join(lit(v) for v in with_margin(last.bias[:g], cur, margin))
+                         for cur in range(g)],
+        "tol_margin": format(TOL_MARGIN, "g"),
     })
     return ctx
 
@@ -144,12 +161,10 @@ def _golden(model: onnx.ModelProto, spec: NetSpec, vehicle: Vehicle, problems: l
     }
 
 
-def render(model_dir: Path, prefix: str | None, command: str,
-           bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
-           calibration: bool = False) -> tuple[dict[str, str], dict]:
-    """The generated files and their reuse stamp. bench_cycles: where the benchmark's
-    windows come from (default: the bundled cycles); calibration: the margin and the guard's
-    limits read at run time from PREFIX_calibration."""
+def load_network(model_dir: Path, prefix: str | None
+                 ) -> tuple[onnx.ModelProto, dict, Config, GraphIR]:
+    """model.onnx, the manifest (its file hashes verified), the config it records (with
+    --prefix) and the graph's IR, whose weights must match the manifest's hash."""
     model, manifest = load_onnx(model_dir)
     cfg = with_prefix(config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
                                        model_dir), prefix)
@@ -159,6 +174,16 @@ def render(model_dir: Path, prefix: str | None, command: str,
     if digest != manifest["weights_sha256"]:
         raise EcogearError(f"{model_dir}/manifest.json: weights_sha256 does not match the "
                            f"weights in model.onnx ({digest[:12]})")
+    return model, manifest, cfg, ir
+
+
+def render(model_dir: Path, prefix: str | None, command: str,
+           bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
+           calibration: bool = False) -> tuple[dict[str, str], dict]:
+    """The generated files and their reuse stamp. bench_cycles: where the benchmark's
+    windows come from (default: the bundled cycles); calibration: the margin and the guard's
+    limits read at run time from PREFIX_calibration."""
+    model, manifest, cfg, ir = load_network(model_dir, prefix)
     vehicle = Vehicle(cfg)
     ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
     ctx["calibration"] = calibration

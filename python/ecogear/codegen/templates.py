@@ -20,10 +20,11 @@ def _env() -> jinja2.Environment:
 
 # template -> generated file, for every controller, then per controller
 FILES = {
-    "controller.h.j2": "{p}_controller.h", "bench.c.j2": "{p}_bench.c",
-    "ecu_task.c.j2": "{p}_ecu_task.c", "CMakeLists.txt.j2": "CMakeLists.txt",
+    "bench.c.j2": "{p}_bench.c", "CMakeLists.txt.j2": "CMakeLists.txt",
     "count_instructions.cmake.j2": "cmake/count_instructions.cmake",
 }
+# the gear-only routines' contract: one header, one ECU task example for both
+_GEAR_ONLY = {"controller.h.j2": "{p}_controller.h", "ecu_task.c.j2": "{p}_ecu_task.c"}
 
 
 # qemu's MPS2-AN500 board (the bare-metal target's test programs)
@@ -33,9 +34,14 @@ BOARD_FILES = {"qemu_board.sh.j2": "cmake/qemu-mps2-an500.sh",
 
 
 CONTROLLER_FILES = {
-    "nn": {"controller.c.j2": "{p}_controller.c", "weights.h.j2": "{p}_weights.h",
+    "nn": {**_GEAR_ONLY, "controller.c.j2": "{p}_controller.c", "weights.h.j2": "{p}_weights.h",
            "weights.c.j2": "{p}_weights.c", "selftest.c.j2": "{p}_selftest.c"},
-    "dp": {"dp_controller.c.j2": "{p}_controller.c", "dp_selftest.c.j2": "{p}_selftest.c"},
+    "dp": {**_GEAR_ONLY, "dp_controller.c.j2": "{p}_controller.c",
+           "dp_selftest.c.j2": "{p}_selftest.c"},
+    "ecodrive": {"ecodrive_controller.h.j2": "{p}_controller.h",
+                 "ecodrive_controller.c.j2": "{p}_controller.c", "weights.h.j2": "{p}_weights.h",
+                 "weights.c.j2": "{p}_weights.c", "ecodrive_selftest.c.j2": "{p}_selftest.c",
+                 "ecodrive_ecu_task.c.j2": "{p}_ecu_task.c"},
 }
 
 
@@ -50,6 +56,12 @@ def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
     from .calibration import cal_context
 
     ctx = {**ctx, "debug_info": "a2l" in formats, "autosar": "autosar" in formats}
+    ctx.setdefault("bench_calls", "bench_nn_windows.c.j2")
+    ctx.setdefault("bench_step", "bench_nn_step.c.j2")
+    ctx.setdefault("bench_count", "bench_nn_count.c.j2")
+    ctx.setdefault("bench_desc", "taken from the bundled cycles\n * (the same windows "
+                   "ecogear-bench feeds the other methods), window w with current gear "
+                   f"w % {ctx['G']}")
     ctx.update(cal_context(ctx))
     files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
     if "fmu" in formats:

@@ -22,7 +22,10 @@ from .model import GearNet
 from .spec import NetSpec
 
 
-def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]) -> dict:
+def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any],
+                   section: dict[str, Any]) -> dict:
+    """The model folder; `section`: the problem's own manifest entries (what the controller
+    around the network needs, and what each output means)."""
     if out.exists() and not out.is_dir():
         raise EcogearError(f"--out: {out} exists and is not a folder")
     if cfg.motor.map_csv:
@@ -54,15 +57,7 @@ def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]
         "network": dataclasses.asdict(spec),
         "input": {"name": "x", "dtype": "float32", "size": spec.num_inputs,
                   "layout": spec.input_layout()},
-        # What the controller is fed, and the decision rule around the network.
-        "preview": metrics["preview"],
-        "controller": {"shift_margin": metrics["shift_margin"]},
-        "outputs": [
-            {"name": "logits", "shape": [spec.horizon, spec.num_gears],
-             "meaning": "z per horizon step and gear"},
-            {"name": "b", "shape": [spec.horizon, spec.num_gears],
-             "meaning": "softmax(K z): relaxed binary controls"},
-        ],
+        **section,
         "training": metrics,
     }
     write_json(out / "manifest.json", manifest)
@@ -81,9 +76,7 @@ def load_net(model_dir: str | Path) -> GearNet:
     path = d / "model.pt"
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-        spec = dict(blob["spec"])
-        spec["hidden"] = tuple(spec["hidden"])
-        net = GearNet(NetSpec(**spec))
+        net = GearNet(NetSpec.from_dict(blob["spec"]))
         net.load_state_dict(blob["state_dict"])
     except Exception as e:  # noqa: BLE001 - torch raises many types for a damaged file
         raise EcogearError(f"{path}: not a readable ecogear model "

@@ -1,5 +1,7 @@
 """ONNX export of the trained network, written with onnx.helper so the graph is exactly the
-MLP the code generator expects: Gemm+Tanh per hidden layer, Gemm, Reshape, Mul(K), Softmax.
+MLP the code generator expects: Gemm+Tanh per hidden layer, Gemm, Reshape, Mul(K), Softmax;
+with continuous outputs per step, a Split after the Reshape sends the pair's logits to
+Mul(K), Softmax and the continuous values to the graph output u.
 The input normalisation is folded into the first Gemm (W' = W/std, b' = b - W' mean), so
 the graph takes raw physical inputs. Opset pinned, no local functions."""
 
@@ -47,22 +49,32 @@ def to_onnx(net: GearNet) -> onnx.ModelProto:
             nodes.append(helper.make_node("Tanh", [y], [f"h{i}"], name=f"tanh{i}"))
             y = f"h{i}"
         x = y
+    n, g, c = spec.horizon, spec.num_gears, spec.continuous
     inits.append(numpy_helper.from_array(
-        np.array([-1, spec.horizon, spec.num_gears], dtype=np.int64), "pair_shape"))
+        np.array([-1, n, g + c], dtype=np.int64), "pair_shape"))
     inits.append(numpy_helper.from_array(np.array(spec.softargmax_k, dtype=np.float32), "K"))
+    if c:  # every step's outputs: the pair's logits, then the continuous values (u)
+        inits.append(numpy_helper.from_array(np.array([g, c], dtype=np.int64), "split"))
+        nodes += [
+            helper.make_node("Reshape", ["z", "pair_shape"], ["steps"], name="pairs"),
+            helper.make_node("Split", ["steps", "split"], ["logits", "u"], axis=2,
+                             name="heads"),
+        ]
+    else:
+        nodes.append(helper.make_node("Reshape", ["z", "pair_shape"], ["logits"],
+                                      name="pairs"))
     nodes += [
-        helper.make_node("Reshape", ["z", "pair_shape"], ["logits"], name="pairs"),
         helper.make_node("Mul", ["logits", "K"], ["kz"], name="scale_k"),
         helper.make_node("Softmax", ["kz"], ["b"], axis=-1, name="softargmax"),
     ]
+    outputs = [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", n, g]),
+               helper.make_tensor_value_info("b", TensorProto.FLOAT, ["batch", n, g])]
+    if c:
+        outputs.append(helper.make_tensor_value_info("u", TensorProto.FLOAT, ["batch", n, c]))
     graph = helper.make_graph(
         nodes, "ecogear_gearnet",
         [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["batch", spec.num_inputs])],
-        [helper.make_tensor_value_info("logits", TensorProto.FLOAT,
-                                       ["batch", spec.horizon, spec.num_gears]),
-         helper.make_tensor_value_info("b", TensorProto.FLOAT,
-                                       ["batch", spec.horizon, spec.num_gears])],
-        initializer=inits,
+        outputs, initializer=inits,
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
                               producer_name="ecogear")

@@ -1,5 +1,7 @@
 """The NN optimiser (paper section 3): an MLP whose output is N pairs (one per horizon step)
-of G logits z, turned into relaxed binary controls by soft-argmax b = softmax(K z).
+of G logits z, turned into relaxed binary controls by soft-argmax b = softmax(K z), and,
+for a problem with continuous controls, that many raw outputs per step after each pair
+(the problem bounds them: ecogear.ecodrive maps its one through a sigmoid into the band).
 
 Input (raw physical units, one float32 vector): speed_mps[N], accel_mps2[N],
 gear_onehot[G], then grade[N] if the grade input is enabled. The normalisation is a fixed
@@ -26,13 +28,17 @@ class GearNet(nn.Module):
         for h in spec.hidden:
             layers += [nn.Linear(width, h), nn.Tanh()]
             width = h
-        layers.append(nn.Linear(width, spec.horizon * spec.num_gears))
+        layers.append(nn.Linear(width, spec.horizon * spec.outputs_per_step))
         self.mlp = nn.Sequential(*layers)
+
+    def outputs(self, x: torch.Tensor) -> torch.Tensor:
+        """Every step's outputs: (batch, N, G + continuous), the G logits first."""
+        z = self.mlp((x - self.in_mean) / self.in_std)
+        return z.reshape(-1, self.spec.horizon, self.spec.outputs_per_step)
 
     def logits(self, x: torch.Tensor) -> torch.Tensor:
         """z: (batch, N, G)."""
-        z = self.mlp((x - self.in_mean) / self.in_std)
-        return z.reshape(-1, self.spec.horizon, self.spec.num_gears)
+        return self.outputs(x)[..., : self.spec.num_gears]
 
     def forward(self, x: torch.Tensor, k: float | None = None) -> torch.Tensor:
         """Relaxed binary controls B = softmax(K z) over gears: (batch, N, G); k: another K

@@ -74,13 +74,22 @@ class EcoMapController:
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
         if window.t == 0:  # a new run: the debounce starts over
-            self._asked, self._count = -1, 0
-        allowed = window.table.allowed[0]
+            self.restart()
         v0, a0 = float(window.speed_mps[0]), float(window.accel_mps2[0])
         dt = self.vehicle.cfg.problem.dt_s
         v_mid = 0.5 * (v0 + max(v0 + a0 * dt, 0.0))
         force = float(self.vehicle.wheel_force(np.array(v_mid), np.array(a0),
                                                np.array(float(window.grade[0]))))
+        return self.choose(v_mid, force, window.table.allowed[0], gear)
+
+    def restart(self) -> None:
+        """A new run: the debounce starts over."""
+        self._asked, self._count = -1, 0
+
+    def choose(self, v_mid: float, force: float, allowed: np.ndarray, gear: int) -> int:
+        """The gear for a step of mid-step speed v_mid and wheel force `force` (N) whose
+        allowed gears are `allowed`, from the current gear: the map's economy gear with the
+        hysteresis. Also what the eco-drive baselines shift by (ecogear.ecodrive)."""
         power = np.where(allowed, self.table.cell(v_mid, force), np.inf)
         if not np.isfinite(power).any():  # outside the map's feasible cells
             power = np.where(allowed, 0.0, np.inf)

@@ -1,0 +1,200 @@
+"""The eco-drive network's routine: model.onnx + manifest.json -> the template context (the
+same blocked layers as the gear-only network's, codegen.nn.layers_context), the shield's step
+model constants, and the self-test's golden vectors: ONNX Runtime's outputs on horizons of the
+config's routes along cruise control's trajectory, the decisions from the Python shield
+(ecogear.ecodrive.net.decision)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..cycles import KMH, MAX_GRADE
+from ..ecodrive.features import SLACK_KMH, TIME_UNIT_W, end_speeds, inputs
+from ..ecodrive.mission import band
+from ..ecodrive.net import decision
+from ..ecodrive.physics import BISECTIONS
+from ..ecodrive.setup import EcoSetup
+from ..ecodrive.sim import TOL_MPS, simulate
+from ..motor import SPEED_FLOOR_RAD_S
+from ..solvers.ecomap import EcoMapParams, EcoMapTable
+from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
+from .context import c_string, dlit, lit
+from .nn import TOL_MARGIN, layers_context, load_network
+from .output import inputs_digest
+from .templates import render_files
+
+GOLDEN_WINDOWS = 48
+BENCH_WINDOWS = 255
+ECU_POINTS = 120
+TOL_SPEED = 1e-3  # m/s: the target speed C against Python
+MAX_TIME_WEIGHT_W = 1.0e6
+
+
+def _reference(model, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ONNX Runtime's logits (B, N, G) and continuous outputs (B, N, 1), one thread."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    sess = ort.InferenceSession(model.SerializeToString(), opts,
+                                providers=["CPUExecutionProvider"])
+    logits, u = sess.run(["logits", "u"], {"x": x})
+    return logits, u
+
+
+def _states(s: EcoSetup, count: int, seed: int) -> list[tuple]:
+    """Horizons along cruise control's trajectory on the config's routes where the routine
+    has authority: (grade, limit, speed, gear) at `count` points spread over them."""
+    from ..ecodrive.controllers import CruiseControl
+
+    k = s.horizon
+    out = []
+    for spec in s.cfg.ecodrive.routes:
+        m = s.mission(spec)
+        r = simulate(m, CruiseControl(s.driver()), s.cfg, s.model, s.driver())
+        gears = np.concatenate([[r.gears[0]], r.gears[:-1]])
+        for i in np.flatnonzero(r.engaged):
+            grade, limit = m.horizon(int(i), k)
+            out.append((grade, limit, float(np.float32(r.speeds[i])), int(gears[i])))
+    rng = np.random.default_rng(seed)
+    pick = np.sort(rng.choice(len(out), size=min(count, len(out)), replace=False))
+    return [out[int(i)] for i in pick]
+
+
+def _golden(model, s: EcoSetup, ctx: dict, time_w: float) -> list[dict]:
+    e, g = s.cfg.ecodrive, s.vehicle.num_gears
+    rng = np.random.default_rng(7)
+    cases = []
+    for grade, limit, v0, gear in _states(s, GOLDEN_WINDOWS, 3):
+        w = s.vehicle.motor_speed(np.array(v0))
+        ok = np.flatnonzero(w <= s.vehicle.motor.max_speed)
+        other = int(rng.choice(ok[ok != gear])) if (ok != gear).any() else gear
+        for cur in dict.fromkeys((gear, other)):
+            cases.append((grade, limit, v0, cur))
+    v_set = np.float32(e.set_speed_kmh * KMH)
+    x = inputs(np.stack([c[0] for c in cases]),
+               np.stack([band(c[1], v_set, e, s.cfg.driver.decel_mps2)[0] for c in cases]),
+               [c[2] for c in cases], np.full(len(cases), v_set), np.full(len(cases), time_w),
+               [c[3] for c in cases], g)
+    logits, u = _reference(model, x)
+    tol_y = float(ctx["tol_rows"].split(", ")[g][:-1])
+    slack = np.float32(SLACK_KMH * KMH)
+    out = []
+    for i, (grade, limit, v0, cur) in enumerate(cases):
+        hi, lo = band(limit, v_set, e, s.cfg.driver.decel_mps2)
+        y = u[i, 0, 0]
+        first = np.concatenate([logits[i, 0], [y]])
+        want = float(end_speeds(y, hi[0], lo[0], v0))
+        # the raw output's bound through the band, plus the tanh's error over the band
+        speed_tol = float(((hi[0] - lo[0]) + slack) * (0.25 * tol_y + 5e-7) + 1e-6)
+        d = decision(s.model, first, float(hi[0]), float(lo[0]), v0, float(grade[0]))
+        c_lo, c_hi = (float(v) for v in s.model.comfort_range(v0))
+        bounds = [float(lo[0]), float(hi[0]), c_lo, c_hi]
+        near = d.margin < TOL_MARGIN or min(abs(want - b) for b in bounds) < TOL_SPEED \
+            or abs(d.speed - want) < 10 * TOL_MPS and d.speed != want
+        out.append({"grade": ", ".join(lit(v) for v in grade),
+                    "limit": ", ".join(lit(v) for v in limit), "now": lit(v0),
+                    "set_speed": lit(v_set), "time_weight": lit(time_w), "gear": cur,
+                    "expect_gear": d.gear, "expect_status": d.status, "near": int(near),
+                    "expect_speed": lit(d.speed),
+                    "first": ", ".join(lit(v) for v in np.append(logits[i, 0], want)),
+                    "speed_tol": lit(speed_tol)})
+    return out
+
+
+def _bench(s: EcoSetup) -> dict:
+    st = _states(s, BENCH_WINDOWS, 11)
+    return {"windows": [{"grade": ", ".join(lit(v) for v in w[0]),
+                         "limit": ", ".join(lit(v) for v in w[1])} for w in st],
+            "window_speeds": ", ".join(lit(w[2]) for w in st),
+            "window_gears": ", ".join(str(w[3]) for w in st),
+            "bench_desc": "along cruise control's trajectory on the config's routes (each with "
+                          "its gear)",
+            "bench_calls": "ecodrive_bench_windows.c.j2", "bench_step": "ecodrive_bench_step.c.j2",
+            "bench_count": "ecodrive_bench_count.c.j2"}
+
+
+def _ecu(s: EcoSetup) -> dict:
+    m = s.mission(s.cfg.ecodrive.routes[0])
+    k = s.horizon
+    grade, limit = m.horizon(0, ECU_POINTS + k)
+    _, lim_pts = m.horizon(0, ECU_POINTS + k + 1)
+    lim_pts = np.concatenate([[m.limit[0]], lim_pts[:-1]]).astype(np.float32)
+    return {"ecu_points": ECU_POINTS, "ecu_route": m.name, "ecu_start": lit(m.start_speed
+                                                                                or 0.0),
+            "ecu_grade": ", ".join(lit(v) for v in grade),
+            "ecu_limit": ", ".join(lit(v) for v in lim_pts[: ECU_POINTS + k])}
+
+
+def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
+                    bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
+                    calibration: bool = False) -> tuple[dict[str, str], dict]:
+    """The eco-drive routine's files and their reuse stamp."""
+    from ..errors import EcogearError
+
+    if calibration or formats:
+        raise EcogearError("--calibration, --a2l, --autosar, fmu: not yet for an eco-drive model "
+                           "(generate the routine, link it as README's eco-drive section says)")
+    model, manifest, cfg, ir = load_network(model_dir, prefix)
+    if ir.continuous != 1:
+        raise EcogearError(f"{model_dir}/model.onnx: an eco-drive network has one continuous "
+                           f"output per step (the end speed), this one has {ir.continuous}")
+    problem = manifest["problem"]
+    vehicle = Vehicle(cfg)
+    e = cfg.ecodrive
+    from ..ecodrive.physics import DistanceModel
+
+    eco = problem["eco_map"]
+    s = EcoSetup(cfg, vehicle, DistanceModel(vehicle, e.step_m), EcoMapParams(**eco),
+                 EcoMapTable(vehicle))
+    n, g = ir.horizon, ir.num_gears
+    layout = manifest["input"]["layout"]
+    v, mot = cfg.vehicle, cfg.motor
+    time_w = float(problem["time_weight_w"])
+    ctx = {
+        "controller": "ecodrive", "version": __version__, "command": command,
+        "weights_hash": manifest["weights_sha256"], "config_hash": manifest["config_sha256"],
+        "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
+        "num_inputs": ir.num_inputs, "calibration": False, "use_grade": True,
+        "measured": False, "preview": {"model": "map"}, "dt": dlit(e.step_m),
+        "problem_json": c_string(json.dumps(problem, sort_keys=True)),
+        "step_m": format(e.step_m, "g"), "step_m_lit": lit(e.step_m),
+        "top_speed": lit(vehicle.top_speed_mps), "max_grade": lit(MAX_GRADE)[:-1],
+        "max_time_w": lit(MAX_TIME_WEIGHT_W), "v_min_lit": lit(e.min_speed_kmh * KMH),
+        "v_min_kmh": format(e.min_speed_kmh, "g"), "over_kmh": format(e.over_kmh, "g"),
+        "under_kmh": format(e.under_kmh, "g"), "over_mps": lit(e.over_kmh * KMH),
+        "under_mps": lit(e.under_kmh * KMH), "brake_lit": lit(2.0 * cfg.driver.decel_mps2
+                                                              * e.step_m),
+        "slack_mps": lit(SLACK_KMH * KMH), "time_unit_inv": lit(1.0 / TIME_UNIT_W),
+        "accel": format(cfg.driver.accel_mps2, "g"), "decel": format(cfg.driver.decel_mps2, "g"),
+        "clip_tol": dlit(TOL_MPS), "tol_margin": format(TOL_MARGIN, "g"),
+        "tol_speed": format(TOL_SPEED, "g"), "bisections": BISECTIONS,
+        "steep": lit(np.nextafter(np.float32(MAX_GRADE), np.float32(1))),
+        # the shield's step model (ecogear.ecodrive.physics), the constants as Python's
+        "two_ds": dlit(2.0 * e.step_m), "accel_max": dlit(cfg.driver.accel_mps2),
+        "decel_max": dlit(cfg.driver.decel_mps2),
+        "delta_m": dlit(v.rotating_mass_factor * v.mass_kg), "aero": dlit(v.aero_coeff_kg_per_m),
+        "mg": dlit(v.mass_kg * v.gravity_mps2), "rolling": dlit(v.rolling_resistance),
+        "wheel_r": dlit(v.wheel_radius_m), "eta": dlit(v.transmission_efficiency),
+        "w_max": dlit(vehicle.motor.max_speed), "t_peak": dlit(mot.peak_torque_nm),
+        "p_peak": dlit(mot.peak_power_w), "speed_floor": dlit(SPEED_FLOOR_RAD_S),
+        "standstill": dlit(STANDSTILL_MPS), "limit_tol": dlit(LIMIT_TOL),
+        "ratios_real": ", ".join(f"ER({dlit(r)})" for r in vehicle.ratios),
+        "set_speed_lit": lit(e.set_speed_kmh * KMH), "time_weight_lit": lit(time_w),
+        "has_b_first": False,
+    }
+    ctx.update(layers_context(ir, layout, f"{model_dir}/model.onnx", rows=g + 1))
+    ctx["cases"] = _golden(model, s, ctx, time_w)
+    ctx.update(_bench(s))
+    ctx.update(_ecu(s))
+    p = ctx["prefix"]
+    stamp = {"prefix": p, "controller": "ecodrive",
+             "inputs_sha256": inputs_digest(manifest, p, list(bench_cycles or [])),
+             "weights_sha256": ctx["weights_hash"]}
+    return render_files(ctx, formats), stamp
+

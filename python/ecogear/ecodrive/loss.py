@@ -1,0 +1,118 @@
+"""The eco-drive MPC cost of relaxed controls, differentiable (torch): the training loss of the
+network, as the paper trains the gear-only one directly on its MPC cost (no labels).
+
+For a window from speed v0 in gear g0 with end speeds v_1..v_K and soft-argmax pairs b_k:
+
+    J = sum_{k < n} [ sum_g b_kg (E_g(v_k, v_k+1) + env_g) + λ Δt_k + p (lo_k - v_k+1)+
+                      + comfort_k ]
+        + shift cost * sum_{k < n} (1 - <b_k, b_k-1>) - κ ½ δm v_n²
+
+with n the steps the controller has authority over (the DP's window, ecogear.ecodrive.dp),
+E_g the step model's energy (ecogear.ecodrive.physics, the torque saturated at the envelope),
+env_g a penalty on traction beyond the gear's envelope and on motor over-speed (where the
+DP has no transition), comfort_k one on accelerations beyond the driver's limits. Costs are
+divided by a scale so the binary penalty weighs as in the gear-only problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..config import Config
+from ..vehicle import Vehicle
+
+# Penalties where the DP has no transition: per unit of traction torque beyond the envelope
+# (relative), per unit of motor speed beyond the limit (relative), per m/s^2 beyond comfort.
+# Stiff enough that no time saved pays for them (a network asking 1 % more torque than the
+# motor has pays 100 kJ, and the speed it would gain is worth a few kJ).
+ENVELOPE_J = 1.0e7
+OVERSPEED_J = 1.0e7
+COMFORT_J_PER_MPS2 = 1.0e7
+
+
+@dataclass(frozen=True)
+class StepModel:
+    """ecogear.ecodrive.physics.DistanceModel.steps in torch (float32)."""
+
+    step_m: float
+    delta_m: float
+    aero: float
+    mg: float
+    rolling: float
+    wheel_r: float
+    eta: float
+    ratios: torch.Tensor  # (G,)
+    w_max: float
+    t_peak: float
+    p_peak: float
+    rho: torch.Tensor  # (3, 3)
+    t_scale: float
+    w_scale: float
+    accel_max: float
+    decel_max: float
+
+    @classmethod
+    def of(cls, vehicle: Vehicle, step_m: float) -> StepModel:
+        cfg: Config = vehicle.cfg
+        v, poly = cfg.vehicle, vehicle.motor.poly
+        return cls(step_m, v.rotating_mass_factor * v.mass_kg, v.aero_coeff_kg_per_m,
+                   v.mass_kg * v.gravity_mps2, v.rolling_resistance, v.wheel_radius_m,
+                   v.transmission_efficiency, torch.tensor(vehicle.ratios, dtype=torch.float32),
+                   vehicle.motor.max_speed, cfg.motor.peak_torque_nm, cfg.motor.peak_power_w,
+                   torch.tensor(poly.rho, dtype=torch.float32), poly.torque_scale,
+                   poly.speed_scale, cfg.driver.accel_mps2, cfg.driver.decel_mps2)
+
+    def costs(self, v0: torch.Tensor, v1: torch.Tensor, grade: torch.Tensor
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(energy (..., G), infeasibility penalty (..., G), Δt (...), acceleration (...))."""
+        a = (v1 * v1 - v0 * v0) / (2.0 * self.step_m)
+        v_mid = 0.5 * (v0 + v1)
+        dt = 2.0 * self.step_m / (v0 + v1)
+        root = torch.sqrt(1.0 + grade * grade)
+        road = self.mg * (grade + self.rolling) / root
+        tw = ((self.delta_m * a + self.aero * v_mid * v_mid + road) * self.wheel_r)[..., None]
+        per_w = self.ratios / self.wheel_r
+        w = v_mid[..., None] * per_w
+        w_peak = torch.maximum(v0, v1)[..., None] * per_w
+        # traction divides by the transmission's efficiency, regeneration multiplies by it
+        pos = torch.relu(tw)
+        t_req = pos / (self.ratios * self.eta) + (tw - pos) * (self.eta / self.ratios)
+        t_max = torch.clamp(self.p_peak / torch.clamp(w, min=1e-9), max=self.t_peak)
+        t = torch.maximum(torch.minimum(t_req, t_max), -t_max) / self.t_scale
+        ws = w / self.w_scale
+        r = self.rho
+        c0 = r[0, 0] + ws * (r[0, 1] + ws * r[0, 2])
+        c1 = r[1, 0] + ws * (r[1, 1] + ws * r[1, 2])
+        c2 = r[2, 0] + ws * (r[2, 1] + ws * r[2, 2])
+        energy = (c0 + t * (c1 + t * c2)) * dt[..., None]
+        pen = (ENVELOPE_J * torch.relu(t_req / t_max - 1.0)
+               + OVERSPEED_J * torch.relu(w_peak / self.w_max - 1.0))
+        return energy, pen, dt, a
+
+
+@dataclass(frozen=True)
+class Weights:
+    band_j_per_mps: float
+    shift_j: float
+    terminal_ke: float  # κ
+    scale_j: float  # costs are divided by it
+
+
+def window_cost(model: StepModel, w: Weights, b: torch.Tensor, v: torch.Tensor,
+                grade: torch.Tensor, lo: torch.Tensor, mask: torch.Tensor,
+                time_w: torch.Tensor, gear0: torch.Tensor, v_end: torch.Tensor) -> torch.Tensor:
+    """J / scale per window: b (B, K, G) relaxed gears, v (B, K+1) speeds from v0, grade and
+    lo (B, K), mask (B, K) the steps with authority, time_w (B,), gear0 (B, G) one-hot,
+    v_end (B,) the speed at the last step with authority."""
+    energy, pen, dt, a = model.costs(v[:, :-1], v[:, 1:], grade)
+    step = (b * (energy + pen)).sum(-1) + time_w[:, None] * dt
+    step = step + w.band_j_per_mps * torch.relu(lo - v[:, 1:])
+    step = step + COMFORT_J_PER_MPS2 * (torch.relu(a - model.accel_max)
+                                        + torch.relu(-model.decel_max - a))
+    prev = torch.cat([gear0[:, None, :], b[:, :-1, :]], dim=1)
+    shifts = 1.0 - (b * prev).sum(-1)
+    total = ((step + w.shift_j * shifts) * mask).sum(-1)
+    total = total - w.terminal_ke * 0.5 * model.delta_m * v_end * v_end
+    return total / w.scale_j

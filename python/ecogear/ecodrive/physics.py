@@ -1,0 +1,142 @@
+"""One step of the eco-drive problem: Δs metres from speed v0 to v1 at constant acceleration,
+in every gear, with the vehicle's own force and motor model (ecogear.vehicle).
+
+    a = (v1² - v0²) / (2 Δs),   v̄ = (v0 + v1) / 2,   Δt = 2 Δs / (v0 + v1),
+    F = δ m a + A v̄² + m g (sin α + f cos α),
+
+the motor at v̄ in each gear (eq. 2 and 6 of the paper, as Vehicle.operating_points), its
+energy P_m(T, ω) Δt with the torque saturated at the envelope (regeneration down to the
+envelope, the friction brake takes the rest). A gear is feasible when the motor stays within
+its speed limit at the step's highest speed and the traction torque within its envelope. This
+is the time-step model of the gear-only problem with the step's length fixed instead of its
+duration: the same piecewise-linear speed in time, the same mid-step force.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import Config
+from ..vehicle import LIMIT_TOL, Vehicle
+
+BISECTIONS = 24  # a gear's reach to 2^-24 of the comfort range (under 0.2 mm/s)
+
+
+@dataclass(frozen=True)
+class StepCosts:
+    """Every gear's figures for steps (v0 -> v1 over Δs on a grade): last axis the gear."""
+
+    energy_j: np.ndarray  # motor energy, torque saturated at the envelope
+    feasible: np.ndarray  # speed limit and traction envelope kept
+    dt_s: np.ndarray  # the step's duration (no gear axis)
+    accel_mps2: np.ndarray  # (no gear axis)
+    torque_nm: np.ndarray
+    speed_rad_s: np.ndarray
+
+
+class DistanceModel:
+    """The step model of a vehicle for steps of `step_m` metres, with the driver's comfort
+    limits on acceleration and braking."""
+
+    def __init__(self, vehicle: Vehicle, step_m: float) -> None:
+        cfg: Config = vehicle.cfg
+        self.vehicle = vehicle
+        self.step_m = float(step_m)
+        self.accel_max = cfg.driver.accel_mps2
+        self.decel_max = cfg.driver.decel_mps2
+        v = cfg.vehicle
+        self.delta_m = v.rotating_mass_factor * v.mass_kg
+        self.num_gears = vehicle.num_gears
+
+    def accel(self, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
+        v0, v1 = np.asarray(v0, dtype=float), np.asarray(v1, dtype=float)
+        return (v1 * v1 - v0 * v0) / (2.0 * self.step_m)
+
+    def duration(self, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
+        """Δt of a step (inf where it starts and ends at standstill)."""
+        total = np.asarray(v0, dtype=float) + np.asarray(v1, dtype=float)
+        with np.errstate(divide="ignore"):
+            return np.where(total > 0, 2.0 * self.step_m / np.where(total > 0, total, 1.0),
+                            np.inf)
+
+    def steps(self, v0: np.ndarray, v1: np.ndarray, grade: np.ndarray) -> StepCosts:
+        """Energy and feasibility of steps from v0 to v1 (broadcast together) in each gear."""
+        v0, v1, grade = np.broadcast_arrays(np.asarray(v0, dtype=float),
+                                            np.asarray(v1, dtype=float),
+                                            np.asarray(grade, dtype=float))
+        a = self.accel(v0, v1)
+        v_mid = 0.5 * (v0 + v1)
+        dt = self.duration(v0, v1)
+        force = self.vehicle.wheel_force(v_mid, a, grade)
+        op = self.vehicle.operating_points(v_mid, np.maximum(v0, v1), force)
+        energy = op.power_w * np.where(np.isfinite(dt), dt, 0.0)[..., None]
+        return StepCosts(energy, op.feasible, dt, a, op.torque_nm, op.speed_rad_s)
+
+    def comfort_range(self, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The end speeds the driver's comfort limits allow from v0."""
+        v0 = np.asarray(v0, dtype=float)
+        two_ds = 2.0 * self.step_m
+        lo = np.sqrt(np.maximum(v0 * v0 - two_ds * self.decel_max, 0.0))
+        hi = np.sqrt(v0 * v0 + two_ds * self.accel_max)
+        return lo, hi
+
+    def strongest(self, v0: float, prefer: int) -> int:
+        """The gear that pulls hardest at speed v0 (envelope torque times ratio, the motor
+        within its speed limit there), `prefer` among equals (the constant-power range), else
+        the lowest index; the tallest gear if none turns slowly enough."""
+        veh = self.vehicle
+        w = veh.motor_speed(np.asarray(v0, dtype=float))
+        ok = w <= veh.motor.max_speed * (1 + LIMIT_TOL)
+        pull = np.where(ok, veh.motor.max_torque(w) * veh.ratios, -np.inf)
+        if not ok.any():
+            return self.num_gears - 1
+        best = pull >= pull.max() * (1 - LIMIT_TOL)
+        return int(prefer) if 0 <= prefer < len(best) and best[prefer] else int(np.argmax(best))
+
+    def reach(self, v0: float, grade: float, gear: int) -> float:
+        """The highest end speed `gear` can drive from v0 within the comfort limits (-inf if
+        not even the slowest end speed comfort allows). Traction needs grow with v1 and the
+        envelope shrinks, so the feasible end speeds are an interval from below: bisection,
+        BISECTIONS halvings of the comfort range."""
+        lo, hi = (float(x) for x in self.comfort_range(v0))
+        if self.steps(v0, hi, grade).feasible[gear]:
+            return hi
+        if not self.steps(v0, lo, grade).feasible[gear]:
+            return -np.inf
+        for _ in range(BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            if self.steps(v0, mid, grade).feasible[gear]:
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+    def max_effort(self, v0: float, v1: float, grade: float, prefer: int) -> tuple[int, float]:
+        """Where the asked end speed v1 is beyond every gear: of the gear that pulls hardest
+        at v1 (among those that can spin to it) and the one that does at v0, the one that
+        reaches furthest, and its reach (the first on a tie)."""
+        best, best_r = -1, -np.inf
+        for g in dict.fromkeys((self.strongest(max(v0, v1), prefer),
+                                self.strongest(v0, prefer))):
+            r = self.reach(v0, grade, g)
+            if r > best_r:
+                best, best_r = g, r
+        if not np.isfinite(best_r):  # not even comfort braking: brake at the comfort limit
+            best_r = float(self.comfort_range(v0)[0])
+        return best, best_r
+
+def steady_time_weight(model: DistanceModel, speed: np.ndarray) -> np.ndarray:
+    """The time weight λ (W) at which cruising steadily at `speed` on a flat road minimises
+    energy + λ time per metre in the best gear: d/dv [(P(v) + λ) / v] = 0, so
+    λ = v P'(v) - P(v), with P the battery power (a central difference of 0.1 km/h)."""
+    v = np.atleast_1d(np.asarray(speed, dtype=float))
+    h = 0.05 / 3.6
+
+    def power(u: np.ndarray) -> np.ndarray:
+        st = model.steps(u, u, np.zeros_like(u))
+        return np.where(st.feasible, st.energy_j, np.inf).min(-1) / st.dt_s
+
+    lam = v * (power(v + h) - power(v - h)) / (2.0 * h) - power(v)
+    return lam if np.ndim(speed) else lam[0]

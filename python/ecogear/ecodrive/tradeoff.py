@@ -1,0 +1,90 @@
+"""Energy at equal trip time: the time weight λ of a controller found per mission so that its
+trip time equals a reference's (cruise control's), and the energy-time front over λ.
+
+A controller that arrives later saves energy by going slower (about 1.4 % for a 40 t truck
+on a 30 km hilly route per percent of time), so a saving is only a saving at the same trip
+time. The trip time falls with λ; the search brackets the target and closes in by regula
+falsi on log λ (Illinois), then reports the objective interpolated to the target time
+between the two runs closest to it on either side.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from .sim import MissionResult
+
+TIME_TOL = 2e-4  # of the target trip time: the runs count as at it
+MAX_RUNS = 12
+
+
+@dataclass(frozen=True)
+class Calibrated:
+    time_w: float  # the λ of the run kept
+    result: MissionResult  # that run
+    objective_j: float  # the objective interpolated to the target time
+    booked_energy_j: float  # the same for the booked energy
+    runs: list[tuple[float, float, float]]  # (λ, trip time, objective) of every run
+
+    @property
+    def time_error(self) -> float:
+        """The kept run's trip time relative to the target, minus one."""
+        return self.result.time_s / self.target_s - 1.0
+
+    target_s: float = 0.0
+
+
+def at_trip_time(run: Callable[[float], MissionResult], target_s: float, lo_w: float,
+                 hi_w: float) -> Calibrated:
+    """The run whose trip time is the target's within TIME_TOL (or the closest of MAX_RUNS),
+    λ starting in [lo_w, hi_w] (widened by factors of 4 until it brackets the target)."""
+    runs: dict[float, MissionResult] = {}
+
+    def at(w: float) -> float:
+        if w not in runs:
+            runs[w] = run(w)
+        return runs[w].time_s - target_s
+
+    a, b = lo_w, hi_w
+    fa, fb = at(a), at(b)
+    while fa < 0 and len(runs) < MAX_RUNS:  # too fast even at the low weight
+        b, fb = a, fa
+        a = a / 4.0
+        fa = at(a)
+    while fb > 0 and len(runs) < MAX_RUNS:  # too slow even at the high weight
+        a, fa = b, fb
+        b = b * 4.0
+        fb = at(b)
+    ga, gb = fa, fb  # the working values Illinois halves
+    side = 0  # -1: the last run replaced a, 1: it replaced b
+    while len(runs) < MAX_RUNS and min(abs(fa), abs(fb)) > TIME_TOL * target_s \
+            and fa > 0 > fb:
+        la, lb = math.log(a), math.log(b)
+        c = math.exp((la * gb - lb * ga) / (gb - ga))
+        if not a < c < b:
+            c = math.sqrt(a * b)
+        fc = at(c)
+        if fc > 0:
+            a, fa, ga = c, fc, fc
+            if side == -1:
+                gb /= 2.0
+            side = -1
+        else:
+            b, fb, gb = c, fc, fc
+            if side == 1:
+                ga /= 2.0
+            side = 1
+    w_best = min(runs, key=lambda w: abs(runs[w].time_s - target_s))
+    slow = [w for w in runs if runs[w].time_s >= target_s]
+    fast = [w for w in runs if runs[w].time_s < target_s]
+    obj, booked = runs[w_best].objective_j, runs[w_best].booked_energy_j
+    if slow and fast:  # interpolate between the closest run on either side
+        s = runs[max(slow)]
+        f = runs[min(fast)]
+        t = (target_s - s.time_s) / (f.time_s - s.time_s)
+        obj = s.objective_j + t * (f.objective_j - s.objective_j)
+        booked = s.booked_energy_j + t * (f.booked_energy_j - s.booked_energy_j)
+    history = sorted((w, r.time_s, r.objective_j) for w, r in runs.items())
+    return Calibrated(w_best, runs[w_best], obj, booked, history, target_s=target_s)

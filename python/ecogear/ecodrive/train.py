@@ -1,0 +1,238 @@
+"""Training of the eco-drive network directly on the MPC cost (no DP or Bonmin labels; the DP
+only measures), as the paper trains the gear-only one: each window's relaxed cost
+(ecogear.ecodrive.loss) plus the binary penalty B(1-B), with the soft-argmax K and the
+binary penalty annealed as the trucks' gear-only training is.
+
+Data: windows of synthetic hilly roads and the configured training routes, at random points
+with random set speeds, time weights, speeds and gears; then, in rounds, the states the
+network's own closed loop drives into on those roads (so it learns where it goes, not only
+where random states lie). The snapshot kept is the one whose closed loop is best on the
+validation roads: its mean gap at the configured time weight to the exact MPC's cost."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..config import Config
+from ..cycles import KMH
+from ..nn.loss import binary_penalty
+from ..nn.model import GearNet
+from ..nn.spec import NetSpec
+from .controllers import DPController
+from .features import RESIDUAL, SLACK_KMH, STEP_MPS, segments
+from .loss import StepModel, Weights, window_cost
+from .mission import Mission, mission_from_route
+from .net import EcoNetController
+from .setup import EcoSetup
+from .sim import simulate
+from .synthetic import training_routes
+from .windows import WindowSet, concat, make_windows
+
+SYNTHETIC_ROUTES = 20
+SYNTHETIC_LENGTH_M = 30_000.0
+WINDOWS_PER_POINT = 4  # random windows per route point in the first round
+ROUNDS = 4  # closed-loop rounds (each adds the states the network drove into)
+VALIDATION = 3  # synthetic roads the snapshot is selected on (besides the training routes)
+
+
+def spec_for(cfg: Config, num_gears: int) -> NetSpec:
+    t = cfg.training
+    k = round(cfg.ecodrive.horizon_m / cfg.ecodrive.step_m)
+    return NetSpec(k, num_gears, tuple(t.hidden), t.softargmax_k, False, 1,
+                   segments(k, num_gears))
+
+
+@dataclass
+class TrainResult:
+    net: GearNet
+    metrics: dict[str, Any]
+
+
+class _Batch:
+    """A WindowSet as tensors."""
+
+    def __init__(self, ws: WindowSet, num_gears: int) -> None:
+        self.x = torch.from_numpy(ws.x)
+        self.grade = torch.from_numpy(ws.grade.astype(np.float32))
+        self.hi = torch.from_numpy(ws.hi.astype(np.float32))
+        self.lo = torch.from_numpy(ws.lo.astype(np.float32))
+        k = ws.hi.shape[1]
+        self.mask = torch.from_numpy((np.arange(k)[None] < ws.steps[:, None]).astype(
+            np.float32))
+        self.last = torch.from_numpy(ws.steps.astype(np.int64))  # v index of the last step
+        self.v0 = torch.from_numpy(ws.v0.astype(np.float32))
+        self.time_w = torch.from_numpy(ws.time_w.astype(np.float32))
+        self.gear0 = torch.eye(num_gears)[torch.from_numpy(ws.gear.astype(np.int64))]
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, idx: torch.Tensor,
+          k: torch.Tensor, w_binary: torch.Tensor) -> torch.Tensor:
+    """The mean relaxed cost of a batch (k, w_binary: 0-d tensors, so that annealing them
+    does not recompile the compiled loss)."""
+    out = net.outputs(bt.x[idx])
+    g = net.spec.num_gears
+    b = torch.softmax(k * out[..., :g], dim=-1)
+    hi, lo = bt.hi[idx], bt.lo[idx]
+    slack = SLACK_KMH * KMH
+    if RESIDUAL:
+        vk = bt.v0[idx]
+        vs = [vk]
+        for j in range(out.shape[1]):
+            vk = torch.minimum(torch.maximum(vk + STEP_MPS * torch.tanh(out[:, j, g]),
+                                             lo[:, j] - slack), hi[:, j])
+            vs.append(vk)
+        v = torch.stack(vs, dim=1)
+    else:
+        v_end = lo - slack + (hi - lo + slack) * torch.sigmoid(out[..., g])
+        v = torch.cat([bt.v0[idx, None], v_end], dim=1)
+    v_last = v.gather(1, bt.last[idx, None])[:, 0]
+    cost = window_cost(model, w, b, v, bt.grade[idx], lo, bt.mask[idx], bt.time_w[idx],
+                       bt.gear0[idx], v_last)
+    # the kinetic energy the window starts with is a constant: taken out for readable losses
+    ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0[idx] ** 2 / w.scale_j
+    return (cost + ke0 + w_binary * binary_penalty(b)).mean()
+
+
+def _ramp(epoch: int, length: float, start: float) -> float:
+    return 1.0 if length <= 0 else start + (1.0 - start) * min(1.0, epoch / length)
+
+
+class _Scorer:
+    """Closed-loop gap (percent of the DP's energy) of a network on the validation roads at
+    the configured time weight: (J_nn - J_dp) / E_dp with J = objective + λ time."""
+
+    def __init__(self, s: EcoSetup, missions: list[Mission]) -> None:
+        self.s, self.missions = s, missions
+        self.time_w = s.time_weight
+        self.dp = []
+        for m in missions:
+            r = simulate(m, DPController(s.cfg, s.model, self.time_w), s.cfg, s.model,
+                         s.driver())
+            self.dp.append((r.objective_j + self.time_w * r.time_s, r.booked_energy_j))
+
+    def gaps(self, net: GearNet) -> list[float]:
+        out = []
+        for m, (j_dp, e_dp) in zip(self.missions, self.dp, strict=True):
+            r = simulate(m, EcoNetController(net, self.time_w), self.s.cfg, self.s.model,
+                         self.s.driver())
+            out.append(100.0 * (r.objective_j + self.time_w * r.time_s - j_dp) / abs(e_dp))
+        return out
+
+
+def _closed_loop_states(s: EcoSetup, net: GearNet, missions: list[Mission],
+                        rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Each mission driven by the network at a random time weight: its speeds and gears at
+    every point (where it had authority)."""
+    lo_w, hi_w = (f * s.time_weight for f in s.cfg.ecodrive.time_weight_span)
+    out = []
+    for m in missions:
+        w = float(math.exp(rng.uniform(math.log(lo_w), math.log(hi_w))))
+        r = simulate(m, EcoNetController(net, w), s.cfg, s.model, s.driver())
+        gears = np.concatenate([[r.gears[0]], r.gears[:-1]])  # the gear engaged at point i
+        out.append((r.speeds[:-1], gears, w))
+    return out
+
+
+def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) -> TrainResult:
+    cfg = s.cfg
+    tc, e = cfg.training, cfg.ecodrive
+    torch.manual_seed(tc.seed)
+    rng = np.random.default_rng(tc.seed)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    flush = torch.set_flush_denormal(True)
+    t0 = time.perf_counter()
+    try:
+        g = s.vehicle.num_gears
+        spec = spec_for(cfg, g)
+        routes = training_routes(tc.seed, SYNTHETIC_ROUTES + VALIDATION, SYNTHETIC_LENGTH_M)
+        top = s.vehicle.top_speed_mps
+        synth = [mission_from_route(r, cfg, top) for r in routes]
+        real = s.missions(e.training_routes)
+        train_m, val_m = synth[:SYNTHETIC_ROUTES] + real, synth[SYNTHETIC_ROUTES:] + real
+        points = [np.repeat(np.arange(m.num_steps), WINDOWS_PER_POINT) for m in train_m]
+        data = make_windows(s, train_m, points, rng)
+        net = GearNet(spec)
+        x = torch.from_numpy(data.x)
+        net.in_mean.copy_(x.mean(0))
+        net.in_std.copy_(x.std(0).clamp_min(1e-3))
+        model = StepModel.of(s.vehicle, e.step_m)
+        scale = tc.cost_scale_j or 10_000.0
+        w = Weights(e.band_penalty_j_per_mps, cfg.problem.shift_cost_j, e.terminal_ke_weight,
+                    scale)
+        opt = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
+        # the relaxed cost is a few hundred elementwise tensor operations: compiled, they are
+        # fused (4x faster here); batches all have one size, so it compiles once
+        loss_fn = torch.compile(_loss, dynamic=False) if compile_loss else _loss
+        gen = torch.Generator().manual_seed(tc.seed)
+        scorer = _Scorer(s, val_m)
+        epochs = tc.epochs
+        per_round = -(-epochs // ROUNDS)
+        best: dict[str, Any] = {"score": math.inf, "epoch": 0, "net": None}
+        history, scores = [], []
+        epoch = 0
+        for rnd in range(ROUNDS):
+            if rnd > 0:  # the states the network drove into
+                states = _closed_loop_states(s, net, train_m, rng)
+                pts = [np.arange(m.num_steps) for m in train_m]
+                data = concat([data, make_windows(s, train_m, pts, rng, states)])
+            bt = _Batch(data, g)
+            for _ in range(per_round):
+                if epoch >= epochs:
+                    break
+                k = spec.softargmax_k * _ramp(epoch, tc.k_ramp * epochs, 0.1)
+                r = _ramp(epoch, tc.binary_ramp * epochs, 0.0)
+                w_bin = r * tc.w_binary - (1.0 - r) * tc.binary_start
+                for group in opt.param_groups:  # cosine decay to a hundredth
+                    group["lr"] = tc.learning_rate * (0.01 + 0.99 * 0.5 * (
+                        1.0 + math.cos(math.pi * epoch / epochs)))
+                perm = torch.randperm(len(bt), generator=gen)
+                total, count = 0.0, 0
+                # whole batches only (the remainder comes round in another epoch's order)
+                for i in range(0, len(bt) - tc.batch_size + 1, tc.batch_size):
+                    idx = perm[i: i + tc.batch_size]
+                    loss = loss_fn(net, model, w, bt, idx, torch.tensor(k),
+                                   torch.tensor(w_bin))
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    total += float(loss.detach()) * len(idx)
+                    count += len(idx)
+                history.append(total / max(count, 1))
+                epoch += 1
+            gaps = scorer.gaps(net)
+            score = float(np.mean(gaps))
+            scores.append({"epoch": epoch, "windows": len(bt), "gaps_pct": gaps})
+            if show_progress:
+                print(f"round {rnd + 1}/{ROUNDS}: epoch {epoch}, {len(bt)} windows, loss "
+                      f"{history[-1]:.4f}, closed-loop gap {score:+.3f} % "
+                      f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            if score < best["score"]:
+                best = {"score": score, "epoch": epoch, "net": copy.deepcopy(net.state_dict())}
+        net.load_state_dict(best["net"])
+        net.eval()
+        return TrainResult(net, {
+            "epochs": epochs, "rounds": ROUNDS, "windows": len(bt),
+            "final_loss": history[-1], "loss_history": history,
+            "selected_epoch": best["epoch"], "selected_score_pct": best["score"],
+            "round_scores": scores, "cost_scale_j": scale,
+            "validation_routes": [m.name for m in val_m],
+            "time_weight_w": s.time_weight, "eco_map": dataclasses.asdict(s.eco_map),
+            "motor_fit": s.vehicle.motor.poly.fit_report(),
+            "seconds": time.perf_counter() - t0})
+    finally:
+        torch.set_num_threads(threads)
+        if flush:
+            torch.set_flush_denormal(False)
+

@@ -1,0 +1,50 @@
+"""A problem is a plug-in, the pipeline is one. Each MPC the network can learn supplies the
+same few things -- its trainer (on its own relaxed MPC cost), its manifest section (what the
+controller around the network needs), its generated C routine, and its closed-loop
+evaluation -- and training, export, code generation and evaluation call them through this
+registry, never testing which problem they have. The gear-only problem of the paper
+(gearshift) is the first such plug-in, predictive cruise with predictive shifting
+(ecodrive) the second."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import import_module
+from typing import Any
+
+from ..config import Config
+from ..errors import EcogearError
+
+
+@dataclass(frozen=True)
+class Problem:
+    kind: str
+    description: str
+    # (cfg, show_progress, checkpoint, resume) -> a result with .net and .metrics
+    train: Callable[..., Any]
+    # the training metrics -> the manifest's problem-specific entries
+    manifest_section: Callable[[Config, dict], dict]
+    # (model_dir, prefix, command, bench_cycles, formats, calibration) -> (files, stamp)
+    render: Callable[..., tuple[dict[str, str], dict]]
+    # a line on what training achieved, for ecogear-train's output
+    summary: Callable[[dict], str]
+
+
+_MODULES = {"gearshift": "ecogear.problems.gearshift", "ecodrive": "ecogear.problems.ecodrive"}
+
+
+def problem(kind: str) -> Problem:
+    if kind not in _MODULES:
+        raise EcogearError(f"problem.kind: unknown problem {kind!r} (known: "
+                           f"{', '.join(_MODULES)})")
+    return import_module(_MODULES[kind]).PROBLEM
+
+
+def of_config(cfg: Config) -> Problem:
+    return problem(cfg.problem.kind)
+
+
+def of_manifest(manifest: dict) -> Problem:
+    """A model folder's problem (folders from before eco-drive are gear-only)."""
+    return problem(manifest.get("config", {}).get("problem", {}).get("kind", "gearshift"))
