@@ -127,12 +127,13 @@ def shared_dir(tmp_path_factory, name: str, make) -> Path:
 # in process or in a CLI subprocess (run_cli installs the same guard in the child).
 SLOW_PROGRAMS = {"cmake", "qemu-arm", "qemu-aarch64", "qemu-system-arm", "valgrind"}
 _FAST: dict[str, str] = {}  # the running test's id, while it is a fast-lane test
-# Installed in a fast-lane test's CLI child: when ecogear.nn.train or ecogear.codegen.output
-# is imported (lazily, as the CLI does: importing them up front would cost the child torch's
-# import), its train or build is replaced by an exit naming the test.
+# Installed in a fast-lane test's CLI child: when ecogear.nn.train, ecogear.ecodrive.train or
+# ecogear.codegen.output is imported (lazily, as the CLI does: importing them up front would
+# cost the child torch's import), its train or build is replaced by an exit naming the test.
 _CHILD_GUARD = """
 import importlib.abc, importlib.machinery, sys
-_STOP = {{"ecogear.nn.train": "train", "ecogear.codegen.output": "build"}}
+_STOP = {{"ecogear.nn.train": "train", "ecogear.ecodrive.train": "train",
+         "ecogear.codegen.output": "build"}}
 def _stop(*a, **k):
     sys.exit("{test} trains or builds: mark it @pytest.mark.slow")
 class _Guard(importlib.abc.MetaPathFinder):
@@ -158,6 +159,7 @@ def _fast_lane_guard(request, monkeypatch):
         yield
         return
     import ecogear.codegen.output as output
+    import ecogear.ecodrive.train as eco_train
     import ecogear.nn.train as train
 
     test = request.node.nodeid
@@ -168,6 +170,7 @@ def _fast_lane_guard(request, monkeypatch):
     monkeypatch.setattr(train, "train", stop)
     # and what train() itself calls, for a test that imported train before the patch
     monkeypatch.setattr(train, "_setup", stop)
+    monkeypatch.setattr(eco_train, "train", stop)
     monkeypatch.setattr(output, "build", stop)
     for name in ("run", "Popen"):
         real = getattr(subprocess, name)

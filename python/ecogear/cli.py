@@ -56,23 +56,28 @@ def _run(prog: str, body: Callable[[], int | None]) -> int:
         return 2
 
 
-DEFAULT_CONTROLLERS = ("dp", "bonmin", "rule", "rule-tuned", "eco-map")
-
-
 def eval_main(argv: Sequence[str] | None = None) -> int:
     from .controllers import KNOWN
     from .cycles import BUNDLED
+    from .ecodrive.evaluate import CONTROLLERS as ECO_CONTROLLERS
 
-    p = _parser("ecogear-eval", "Run controllers in closed loop over driving cycles.")
+    p = _parser("ecogear-eval", "Run controllers in closed loop over driving cycles (the "
+                                "gear-only problem) or routes (--problem ecodrive).")
     p.add_argument("--cycle", action="append", metavar="NAME|FILE",
                    help="bundled cycle or route (" + ", ".join(BUNDLED) + "), a time-trace "
                         "CSV or a route along distance (VECTO .vdri or CSV with <s>,<v>): "
                         "the config's driver model drives a route; repeatable (default: "
-                        "training.validation_cycle, nedc for the car)")
-    p.add_argument("--controller", action="append", choices=KNOWN,
-                   help="repeatable (default: " + ", ".join(DEFAULT_CONTROLLERS) + ")")
+                        "training.validation_cycle, nedc for the car; for --problem ecodrive "
+                        "the routes of ecodrive.routes)")
+    p.add_argument("--controller", action="append",
+                   choices=tuple(dict.fromkeys((*KNOWN, *ECO_CONTROLLERS))),
+                   help="repeatable (default: dp, bonmin, rule, rule-tuned, eco-map; for "
+                        "--problem ecodrive: cc, pcc, dp, dp-route)")
     p.add_argument("--model", metavar="DIR", help="trained model folder (for --controller nn)")
     p.add_argument("--c-lib", metavar="PATH", help="host shared library (for --controller c)")
+    p.add_argument("--gear-model", metavar="DIR",
+                   help="a gear-only model of the vehicle (--problem ecodrive, for "
+                        "--controller nn-gearshift: cruise control's speed, its gears)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--markdown", metavar="PATH", help="write the results table as Markdown")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots into DIR")
@@ -80,28 +85,23 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
                    help="what every controller is told about the next N steps (overrides "
                         "preview.model of the config; default: the config's, perfect)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _problem_arg(p)
     args = p.parse_args(argv)
 
     def body() -> int:
         from .atomic import write_json, write_text
-        from .evaluate import evaluate
-        from .report import format_markdown, format_text
+        from .problems import of_config
 
         cfg = _config(args)
         if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
             raise EcogearError(f"--plot: {args.plot} exists and is not a folder")
-        res = evaluate(
-            cfg, args.cycle or [cfg.training.validation_cycle],
-            args.controller or list(DEFAULT_CONTROLLERS),
-            model_dir=args.model, c_lib=args.c_lib,
-            plot_dir=Path(args.plot) if args.plot else None,
-            show_progress=not args.no_progress, preview_model=args.preview,
-        )
-        print(format_text(res))
+        problem = of_config(cfg)
+        res = problem.evaluate(cfg, args)
+        print(problem.text(res))
         if args.json:
             write_json(args.json, res)
         if args.markdown:
-            write_text(args.markdown, format_markdown(res))
+            write_text(args.markdown, problem.markdown(res))
         return 0
 
     return _run("ecogear-eval", body)

@@ -131,7 +131,7 @@ class EcoDriveConfig:
     # The exact DP's speed grid, and how far below the band it reaches (a climb beyond the
     # vehicle's power drags the speed below the band; going there by choice costs the band
     # penalty per m/s under the band and step).
-    grid_kmh: float = _pos(default=0.5)
+    grid_kmh: float = _pos(default=0.25)  # halving it moves the energy by < 0.05 % (README)
     grid_slack_kmh: float = _nonneg(default=12.0)
     band_penalty_j_per_mps: float = _nonneg(default=1.0e6)
     # Weight of trip time in the cost (W: joules per second); 0 derives it: the weight at
@@ -142,10 +142,23 @@ class EcoDriveConfig:
     time_weight_span: tuple[float, ...] = _pos(default=(0.6, 1.6))
     # The kinetic energy at the end of a window is worth this many joules per joule (the
     # MPC's terminal value; a mission books its end's kinetic energy at face value).
-    terminal_ke_weight: float = _nonneg(default=1.0)
-    # The routes the network trains on (besides its synthetic hills) and is evaluated on.
-    training_routes: tuple[str, ...] = ("epa55",)
-    routes: tuple[str, ...] = ("epa55", "epa65", "longhaul-hills", "longhaul-traffic")
+    terminal_ke_weight: float = _nonneg(default=1.2)
+    # The network's training data: this many synthetic hilly roads of this length (and this
+    # many more to select its snapshot on, with the training routes), that many windows per
+    # point of each road to start with, then rounds that add the states its own closed loop
+    # drives into (ecogear.ecodrive.train).
+    synthetic_routes: int = _pos(default=20)
+    synthetic_length_m: float = _pos(default=30_000.0)
+    validation_routes: int = _nonneg(default=3)
+    windows_per_point: int = _pos(default=4)
+    rounds: int = _pos(default=4)
+    # torch.compile the relaxed cost (4x faster per batch after a minute of compiling)
+    compile_loss: bool = True
+    # The routes the network trains on (besides its synthetic hills) and is evaluated on
+    # (epa65-return, longhaul-hills and longhaul-traffic it never sees).
+    training_routes: tuple[str, ...] = ("epa65", "regional")
+    routes: tuple[str, ...] = ("epa65", "regional", "epa65-return", "longhaul-hills",
+                               "longhaul-traffic")
 
 
 @dataclass(frozen=True)

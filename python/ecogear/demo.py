@@ -34,6 +34,11 @@ VEHICLES = {
 STUDY_PREVIEWS = {"default": ("hold", "decay", "planner"), "truck4": ("decay", "planner"),
                   "truck12": ("decay", "planner")}
 CONTROLLERS = ("dp", "bonmin", "rule", "rule-tuned", "eco-map", "nn", "c")
+# the vehicles the eco-drive problem runs for (the trucks: predictive cruise is a truck
+# feature), and its controllers
+ECO_VEHICLES = ("truck4", "truck12")
+ECO_CONTROLLERS = ("cc", "pcc", "nn-gearshift", "dp", "dp-route", "nn", "c")
+ECO_FIGURES = ("epa65-return",)  # fronts and speed profiles copied into docs/ for README
 BONMIN_GEARS = 2  # Bonmin on the car only: a truck's 4-12 gears make its branch-and-bound
 # per window too slow for the main job (dp is the exact optimum anyway)
 PREVIEW_FIGURE = "udds_preview.png"  # the planner's windows over UDDS, shown in README
@@ -117,11 +122,15 @@ def run(out: Path, presets: Sequence[str], readme: Path | None) -> None:
 
     print("== train " + ", ".join(f"{p} ({', '.join(_models(out, p))})" for p in presets),
           flush=True)
-    # the slowest trainings (most gears) first, so the two workers finish together
+    # the slowest trainings (eco-drive, then most gears) first, so the two workers finish
+    # together
     by_gears = sorted(presets, key=lambda p: -len(load_config(preset=p).vehicle.gear_ratios))
-    _parallel([(_train, ["--preset", preset, "--out", str(model), "--preview", preview,
-                         "--no-progress"])
-               for preset in by_gears for preview, model in _models(out, preset).items()])
+    eco = [p for p in by_gears if p in ECO_VEHICLES]
+    _parallel([(_train, ["--preset", preset, "--problem", "ecodrive", "--out",
+                         str(out / preset / "model_eco"), "--no-progress"]) for preset in eco]
+              + [(_train, ["--preset", preset, "--out", str(model), "--preview", preview,
+                           "--no-progress"])
+                 for preset in by_gears for preview, model in _models(out, preset).items()])
 
     for preset in presets:
         models = _models(out, preset)
@@ -135,6 +144,15 @@ def run(out: Path, presets: Sequence[str], readme: Path | None) -> None:
         if codegen_main(["--model", str(models["decay"]), "--target", "host", "--out",
                          str(out / preset / "c_host_decay"), "--build"]):
             raise EcogearError(f"{preset}: code generation of the decay model failed")
+        if preset in ECO_VEHICLES:
+            for target in ("host", "arm"):
+                print(f"== {preset}: the eco-drive routine for {target}", flush=True)
+                gen = out / preset / f"c_eco_{target}"
+                if codegen_main(["--model", str(out / preset / "model_eco"), "--target", target,
+                                 "--out", str(gen), "--build"]):
+                    raise EcogearError(f"{preset}: eco-drive code generation for {target} "
+                                       "failed")
+                _selftest(gen / "build" / "ecogear_selftest", target)
 
     print("== closed-loop evaluation of every vehicle", flush=True)
     jobs = []
@@ -151,6 +169,15 @@ def run(out: Path, presets: Sequence[str], readme: Path | None) -> None:
         for c in ctrls:
             argv += ["--controller", c]
         jobs.append((_eval, argv))
+        if preset in ECO_VEHICLES:
+            argv = ["--preset", preset, "--problem", "ecodrive", "--no-progress",
+                    "--model", str(root / "model_eco"),
+                    "--c-lib", str(root / "c_eco_host/build/libecogear_controller.so"),
+                    "--gear-model", str(root / "model"), "--json", str(root / "ecodrive.json"),
+                    "--markdown", str(root / "ecodrive.md"), "--plot", str(root / "plots_eco")]
+            for c in ECO_CONTROLLERS:
+                argv += ["--controller", c]
+            jobs.insert(0, (_eval, argv))  # the longest first
     _parallel(jobs)
 
     if "default" in presets:
@@ -173,6 +200,15 @@ def run(out: Path, presets: Sequence[str], readme: Path | None) -> None:
                           _readme_name("results", preset))
             splice_readme(readme, (root / "previews.md").read_text(encoding="utf-8"),
                           _readme_name("previews", preset))
+            if preset in ECO_VEHICLES:
+                splice_readme(readme, (root / "ecodrive.md").read_text(encoding="utf-8"),
+                              f"ecodrive-{preset}")
+                for route in ECO_FIGURES:
+                    for kind in ("front", "speed"):
+                        src = root / "plots_eco" / f"{route}_{kind}.png"
+                        dst = readme.parent / "docs" / f"ecodrive_{preset}_{route}_{kind}.png"
+                        dst.parent.mkdir(exist_ok=True)
+                        shutil.copyfile(src, dst)
         if "default" in presets:
             splice_readme(readme, (out / "default/bench.md").read_text(encoding="utf-8"),
                           "bench")

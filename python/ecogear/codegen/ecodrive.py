@@ -89,7 +89,7 @@ def _golden(model, s: EcoSetup, ctx: dict, time_w: float) -> list[dict]:
         hi, lo = band(limit, v_set, e, s.cfg.driver.decel_mps2)
         y = u[i, 0, 0]
         first = np.concatenate([logits[i, 0], [y]])
-        want = float(end_speeds(y, hi[0], lo[0], v0))
+        want = float(end_speeds(y, hi[0], lo[0]))
         # the raw output's bound through the band, plus the tanh's error over the band
         speed_tol = float(((hi[0] - lo[0]) + slack) * (0.25 * tol_y + 5e-7) + 1e-6)
         d = decision(s.model, first, float(hi[0]), float(lo[0]), v0, float(grade[0]))

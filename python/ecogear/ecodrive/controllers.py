@@ -4,6 +4,8 @@ whole route known (dp-route, the bound)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..config import Config
@@ -11,7 +13,8 @@ from ..cycles import KMH
 from .dp import Lattice, MissionTable, Plan, Weights, lattice_for, solve
 from .mission import Mission, band, has_authority
 from .physics import DistanceModel
-from .sim import Decision, DriverModel, Observation
+from .setup import EcoSetup
+from .sim import Decision, DriverModel, Observation, simulate
 
 FOLLOW_MPS = 1e-5  # the car is on the plan (the band's float32 top moves it by 4e-7 m/s)
 
@@ -98,6 +101,9 @@ class RouteDPController(DPController):
 
     def reset(self, mission: Mission) -> None:
         super().reset(mission)
+        # at a stretch's end the kinetic energy is worth what the mission books for it: its
+        # face value (the window's κ is the MPC's guess for a horizon that goes on)
+        self.weights = dataclasses.replace(self.weights, terminal_ke=1.0)
         e = self.cfg.ecodrive
         self.hi, self.lo = band(mission.limit[1:], mission.set_speed, e,
                                 self.cfg.driver.decel_mps2)
@@ -121,3 +127,40 @@ class RouteDPController(DPController):
             return Decision(float(obs.hi[0]), obs.gear)
         self._plan = (obs.i, p)
         return Decision(min(float(p.speeds[1]), float(obs.hi[0])), int(p.gears[0]))
+
+
+class GearOnlyCruise:
+    """Today's ecogear on the road: cruise control's speed (the driver model), the gears from
+    the gear-only network, fed the time windows of cruise control's own trajectory (the speed
+    every dt along the next N steps, as the gear-only network was trained to read), decided
+    at the start of each step along distance."""
+
+    name = "nn-gearshift"
+
+    def __init__(self, s: EcoSetup, gears) -> None:  # gears: an ecogear.nn.controller.NNController
+        self.s, self.gears = s, gears
+        self.driver = s.driver()
+
+    def reset(self, mission: Mission) -> None:
+        s = self.s
+        r = simulate(mission, CruiseControl(s.driver()), s.cfg, s.model, s.driver())
+        dt = s.model.duration(r.speeds[:-1], r.speeds[1:])
+        self.t = np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(dt), dt, 0.0))])
+        self.v, self.mission = r.speeds, mission
+        self.driver.reset()
+
+    def decide(self, obs: Observation) -> Decision:
+        from ..problem import Window
+
+        s, cp = self.s, self.s.cfg.problem
+        v1 = self.driver.decide(obs.speed, float(obs.mission.grade[obs.i]), float(obs.hi[0]),
+                                obs.set_speed, obs.gear).speed
+        times = self.t[obs.i] + cp.dt_s * np.arange(cp.horizon + 1)
+        speed = np.interp(times, self.t, self.v)
+        pos = np.interp(times[:-1], self.t, np.arange(len(self.t)) * self.mission.step_m)
+        step = np.minimum((pos // self.mission.step_m).astype(int), self.mission.num_steps - 1)
+        grade = self.mission.grade[step]
+        accel = np.diff(speed) / cp.dt_s
+        table = s.vehicle.step_table(speed[:-1], accel, grade)
+        w = Window(speed[:-1], accel, grade, table, obs.i, float(speed[0]), 0.0)
+        return Decision(v1, self.gears.decide(w, obs.gear, 10**6))

@@ -17,10 +17,6 @@ from ..cycles import KMH
 
 TIME_UNIT_W = 1.0e5  # the time weight enters the network in units of 100 kW
 SLACK_KMH = 2.0  # how far below the band the network's end speeds reach
-import os  # noqa: E402  (experiment switch)
-
-RESIDUAL = os.environ.get("ECO_RESIDUAL") == "1"
-STEP_MPS = 2.5
 
 
 def segments(k: int, g: int) -> tuple[tuple[str, int], ...]:
@@ -40,12 +36,10 @@ def inputs(grade: np.ndarray, hi: np.ndarray, v_now: np.ndarray, v_set: np.ndarr
                            np.asarray(hi, np.float32).reshape(b, -1), scalars, onehot], axis=1)
 
 
-def end_speeds(y: np.ndarray, hi: np.ndarray, lo: np.ndarray, v0=None) -> np.ndarray:
+def end_speeds(y: np.ndarray, hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
     """v_k+1 from the raw outputs y (..., K), in float32 as the C computes it."""
     y, hi, lo = (np.asarray(a, np.float32) for a in (y, hi, lo))
     slack = np.float32(SLACK_KMH * KMH)
-    if RESIDUAL:
-        return np.clip(np.float32(v0) + np.float32(STEP_MPS) * np.tanh(y), lo - slack, hi)
     half = np.float32(0.5)
     s = half + half * np.tanh(half * y)  # sigmoid, written as the C computes it
     return (lo - slack) + ((hi - lo) + slack) * s

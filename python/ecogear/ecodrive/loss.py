@@ -102,10 +102,12 @@ class Weights:
 
 def window_cost(model: StepModel, w: Weights, b: torch.Tensor, v: torch.Tensor,
                 grade: torch.Tensor, lo: torch.Tensor, mask: torch.Tensor,
-                time_w: torch.Tensor, gear0: torch.Tensor, v_end: torch.Tensor) -> torch.Tensor:
+                time_w: torch.Tensor, gear0: torch.Tensor, v_end: torch.Tensor,
+                shift: torch.Tensor | float = 1.0) -> torch.Tensor:
     """J / scale per window: b (B, K, G) relaxed gears, v (B, K+1) speeds from v0, grade and
     lo (B, K), mask (B, K) the steps with authority, time_w (B,), gear0 (B, G) one-hot,
-    v_end (B,) the speed at the last step with authority."""
+    v_end (B,) the speed at the last step with authority; `shift` scales the shift cost
+    (training's continuation)."""
     energy, pen, dt, a = model.costs(v[:, :-1], v[:, 1:], grade)
     step = (b * (energy + pen)).sum(-1) + time_w[:, None] * dt
     step = step + w.band_j_per_mps * torch.relu(lo - v[:, 1:])
@@ -113,6 +115,6 @@ def window_cost(model: StepModel, w: Weights, b: torch.Tensor, v: torch.Tensor,
                                         + torch.relu(-model.decel_max - a))
     prev = torch.cat([gear0[:, None, :], b[:, :-1, :]], dim=1)
     shifts = 1.0 - (b * prev).sum(-1)
-    total = ((step + w.shift_j * shifts) * mask).sum(-1)
+    total = ((step + w.shift_j * shift * shifts) * mask).sum(-1)
     total = total - w.terminal_ke * 0.5 * model.delta_m * v_end * v_end
     return total / w.scale_j

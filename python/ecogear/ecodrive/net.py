@@ -28,7 +28,7 @@ def first_outputs(net: GearNet, x: np.ndarray) -> np.ndarray:
 def asked(out: np.ndarray, hi0: float, lo0: float, v0: float, num_gears: int) -> Decision:
     """What the network asks for, from its first step's outputs (G logits, the raw speed)."""
     z = np.asarray(out[:num_gears], np.float32)
-    v1 = float(end_speeds(out[num_gears], hi0, lo0, v0))
+    v1 = float(end_speeds(out[num_gears], hi0, lo0))
     return Decision(v1, int(np.argmax(z)), scores=z.astype(np.float64))
 
 

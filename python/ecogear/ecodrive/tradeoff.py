@@ -37,9 +37,11 @@ class Calibrated:
 
 
 def at_trip_time(run: Callable[[float], MissionResult], target_s: float, lo_w: float,
-                 hi_w: float) -> Calibrated:
+                 hi_w: float, limits: tuple[float, float] = (0.0, math.inf)) -> Calibrated:
     """The run whose trip time is the target's within TIME_TOL (or the closest of MAX_RUNS),
-    λ starting in [lo_w, hi_w] (widened by factors of 4 until it brackets the target)."""
+    λ starting in [lo_w, hi_w], widened by factors of 4 until it brackets the target but not
+    beyond `limits` (a controller that cannot reach the target there keeps its time error,
+    which the tables show)."""
     runs: dict[float, MissionResult] = {}
 
     def at(w: float) -> float:
@@ -49,13 +51,13 @@ def at_trip_time(run: Callable[[float], MissionResult], target_s: float, lo_w: f
 
     a, b = lo_w, hi_w
     fa, fb = at(a), at(b)
-    while fa < 0 and len(runs) < MAX_RUNS:  # too fast even at the low weight
+    while fa < 0 and len(runs) < MAX_RUNS and a > limits[0]:  # too fast at the low weight
         b, fb = a, fa
-        a = a / 4.0
+        a = max(a / 4.0, limits[0])
         fa = at(a)
-    while fb > 0 and len(runs) < MAX_RUNS:  # too slow even at the high weight
+    while fb > 0 and len(runs) < MAX_RUNS and b < limits[1]:  # too slow at the high weight
         a, fa = b, fb
-        b = b * 4.0
+        b = min(b * 4.0, limits[1])
         fb = at(b)
     ga, gb = fa, fb  # the working values Illinois halves
     side = 0  # -1: the last run replaced a, 1: it replaced b

@@ -27,7 +27,7 @@ from ..nn.loss import binary_penalty
 from ..nn.model import GearNet
 from ..nn.spec import NetSpec
 from .controllers import DPController
-from .features import RESIDUAL, SLACK_KMH, STEP_MPS, segments
+from .features import SLACK_KMH, segments
 from .loss import StepModel, Weights, window_cost
 from .mission import Mission, mission_from_route
 from .net import EcoNetController
@@ -35,12 +35,6 @@ from .setup import EcoSetup
 from .sim import simulate
 from .synthetic import training_routes
 from .windows import WindowSet, concat, make_windows
-
-SYNTHETIC_ROUTES = 20
-SYNTHETIC_LENGTH_M = 30_000.0
-WINDOWS_PER_POINT = 4  # random windows per route point in the first round
-ROUNDS = 4  # closed-loop rounds (each adds the states the network drove into)
-VALIDATION = 3  # synthetic roads the snapshot is selected on (besides the training routes)
 
 
 def spec_for(cfg: Config, num_gears: int) -> NetSpec:
@@ -77,28 +71,19 @@ class _Batch:
 
 
 def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, idx: torch.Tensor,
-          k: torch.Tensor, w_binary: torch.Tensor) -> torch.Tensor:
-    """The mean relaxed cost of a batch (k, w_binary: 0-d tensors, so that annealing them
-    does not recompile the compiled loss)."""
+          k: torch.Tensor, w_binary: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """The mean relaxed cost of a batch (k, w_binary and the shift cost's factor: 0-d
+    tensors, so that annealing them does not recompile the compiled loss)."""
     out = net.outputs(bt.x[idx])
     g = net.spec.num_gears
     b = torch.softmax(k * out[..., :g], dim=-1)
     hi, lo = bt.hi[idx], bt.lo[idx]
     slack = SLACK_KMH * KMH
-    if RESIDUAL:
-        vk = bt.v0[idx]
-        vs = [vk]
-        for j in range(out.shape[1]):
-            vk = torch.minimum(torch.maximum(vk + STEP_MPS * torch.tanh(out[:, j, g]),
-                                             lo[:, j] - slack), hi[:, j])
-            vs.append(vk)
-        v = torch.stack(vs, dim=1)
-    else:
-        v_end = lo - slack + (hi - lo + slack) * torch.sigmoid(out[..., g])
-        v = torch.cat([bt.v0[idx, None], v_end], dim=1)
+    v_end = lo - slack + (hi - lo + slack) * torch.sigmoid(out[..., g])
+    v = torch.cat([bt.v0[idx, None], v_end], dim=1)
     v_last = v.gather(1, bt.last[idx, None])[:, 0]
     cost = window_cost(model, w, b, v, bt.grade[idx], lo, bt.mask[idx], bt.time_w[idx],
-                       bt.gear0[idx], v_last)
+                       bt.gear0[idx], v_last, shift)
     # the kinetic energy the window starts with is a constant: taken out for readable losses
     ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0[idx] ** 2 / w.scale_j
     return (cost + ke0 + w_binary * binary_penalty(b)).mean()
@@ -144,7 +129,7 @@ def _closed_loop_states(s: EcoSetup, net: GearNet, missions: list[Mission],
     return out
 
 
-def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) -> TrainResult:
+def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
     cfg = s.cfg
     tc, e = cfg.training, cfg.ecodrive
     torch.manual_seed(tc.seed)
@@ -156,12 +141,14 @@ def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) ->
     try:
         g = s.vehicle.num_gears
         spec = spec_for(cfg, g)
-        routes = training_routes(tc.seed, SYNTHETIC_ROUTES + VALIDATION, SYNTHETIC_LENGTH_M)
+        routes = training_routes(tc.seed, e.synthetic_routes + e.validation_routes,
+                                 e.synthetic_length_m)
         top = s.vehicle.top_speed_mps
         synth = [mission_from_route(r, cfg, top) for r in routes]
         real = s.missions(e.training_routes)
-        train_m, val_m = synth[:SYNTHETIC_ROUTES] + real, synth[SYNTHETIC_ROUTES:] + real
-        points = [np.repeat(np.arange(m.num_steps), WINDOWS_PER_POINT) for m in train_m]
+        train_m = synth[: e.synthetic_routes] + real
+        val_m = synth[e.synthetic_routes:] + real
+        points = [np.repeat(np.arange(m.num_steps), e.windows_per_point) for m in train_m]
         data = make_windows(s, train_m, points, rng)
         net = GearNet(spec)
         x = torch.from_numpy(data.x)
@@ -174,15 +161,16 @@ def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) ->
         opt = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
         # the relaxed cost is a few hundred elementwise tensor operations: compiled, they are
         # fused (4x faster here); batches all have one size, so it compiles once
-        loss_fn = torch.compile(_loss, dynamic=False) if compile_loss else _loss
+        loss_fn = torch.compile(_loss, dynamic=False) if e.compile_loss else _loss
         gen = torch.Generator().manual_seed(tc.seed)
         scorer = _Scorer(s, val_m)
         epochs = tc.epochs
-        per_round = -(-epochs // ROUNDS)
+        rounds = e.rounds
+        per_round = -(-epochs // rounds)
         best: dict[str, Any] = {"score": math.inf, "epoch": 0, "net": None}
         history, scores = [], []
         epoch = 0
-        for rnd in range(ROUNDS):
+        for rnd in range(rounds):
             if rnd > 0:  # the states the network drove into
                 states = _closed_loop_states(s, net, train_m, rng)
                 pts = [np.arange(m.num_steps) for m in train_m]
@@ -194,6 +182,7 @@ def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) ->
                 k = spec.softargmax_k * _ramp(epoch, tc.k_ramp * epochs, 0.1)
                 r = _ramp(epoch, tc.binary_ramp * epochs, 0.0)
                 w_bin = r * tc.w_binary - (1.0 - r) * tc.binary_start
+                shift = _ramp(epoch, tc.shift_ramp * epochs, 0.0)
                 for group in opt.param_groups:  # cosine decay to a hundredth
                     group["lr"] = tc.learning_rate * (0.01 + 0.99 * 0.5 * (
                         1.0 + math.cos(math.pi * epoch / epochs)))
@@ -203,7 +192,7 @@ def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) ->
                 for i in range(0, len(bt) - tc.batch_size + 1, tc.batch_size):
                     idx = perm[i: i + tc.batch_size]
                     loss = loss_fn(net, model, w, bt, idx, torch.tensor(k),
-                                   torch.tensor(w_bin))
+                                   torch.tensor(w_bin), torch.tensor(shift))
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     opt.step()
@@ -215,7 +204,7 @@ def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) ->
             score = float(np.mean(gaps))
             scores.append({"epoch": epoch, "windows": len(bt), "gaps_pct": gaps})
             if show_progress:
-                print(f"round {rnd + 1}/{ROUNDS}: epoch {epoch}, {len(bt)} windows, loss "
+                print(f"round {rnd + 1}/{rounds}: epoch {epoch}, {len(bt)} windows, loss "
                       f"{history[-1]:.4f}, closed-loop gap {score:+.3f} % "
                       f"({time.perf_counter() - t0:.0f} s)", flush=True)
             if score < best["score"]:
@@ -223,7 +212,7 @@ def train(s: EcoSetup, show_progress: bool = True, compile_loss: bool = True) ->
         net.load_state_dict(best["net"])
         net.eval()
         return TrainResult(net, {
-            "epochs": epochs, "rounds": ROUNDS, "windows": len(bt),
+            "epochs": epochs, "rounds": rounds, "windows": len(bt),
             "final_loss": history[-1], "loss_history": history,
             "selected_epoch": best["epoch"], "selected_score_pct": best["score"],
             "round_scores": scores, "cost_scale_j": scale,

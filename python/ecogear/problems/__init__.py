@@ -29,6 +29,10 @@ class Problem:
     render: Callable[..., tuple[dict[str, str], dict]]
     # a line on what training achieved, for ecogear-train's output
     summary: Callable[[dict], str]
+    # ecogear-eval: (cfg, args) -> results, and results -> Markdown / terminal text
+    evaluate: Callable[..., dict]
+    markdown: Callable[[dict], str]
+    text: Callable[[dict], str]
 
 
 _MODULES = {"gearshift": "ecogear.problems.gearshift", "ecodrive": "ecogear.problems.ecodrive"}

@@ -53,5 +53,27 @@ def _summary(m: dict) -> str:
             f"{m['selected_score_pct']:+.3f} % (mean)")
 
 
+def _evaluate(cfg: Config, args: Any) -> dict:
+    from pathlib import Path
+
+    from ..ecodrive.evaluate import evaluate
+
+    if args.preview:
+        raise EcogearError("--preview: the eco-drive controller is given the map's horizon "
+                           "(slope and limits ahead), not a speed preview")
+    return evaluate(cfg, args.cycle or list(cfg.ecodrive.routes),
+                    args.controller or list(DEFAULT_CONTROLLERS), model_dir=args.model,
+                    c_lib=args.c_lib, gear_model=args.gear_model,
+                    plot_dir=Path(args.plot) if args.plot else None)
+
+
+def _markdown(res: dict) -> str:
+    from ..ecodrive.report import format_markdown
+
+    return format_markdown(res)
+
+
+DEFAULT_CONTROLLERS = ("cc", "pcc", "dp", "dp-route")
+
 PROBLEM = Problem("ecodrive", "speed within a band and the gear together along distance",
-                  _train, _section, _render, _summary)
+                  _train, _section, _render, _summary, _evaluate, _markdown, _markdown)

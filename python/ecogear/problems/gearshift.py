@@ -41,5 +41,34 @@ def _summary(m: dict) -> str:
             f"{m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
 
 
+def _evaluate(cfg: Config, args: Any) -> dict:
+    from pathlib import Path
+
+    from ..errors import EcogearError
+    from ..evaluate import evaluate
+
+    if args.gear_model:
+        raise EcogearError("--gear-model: only for --problem ecodrive (its nn-gearshift "
+                           "baseline)")
+    return evaluate(cfg, args.cycle or [cfg.training.validation_cycle],
+                    args.controller or list(DEFAULT_CONTROLLERS), model_dir=args.model,
+                    c_lib=args.c_lib, plot_dir=Path(args.plot) if args.plot else None,
+                    show_progress=not args.no_progress, preview_model=args.preview)
+
+
+def _markdown(res: dict) -> str:
+    from ..report import format_markdown
+
+    return format_markdown(res)
+
+
+def _text(res: dict) -> str:
+    from ..report import format_text
+
+    return format_text(res)
+
+
+DEFAULT_CONTROLLERS = ("dp", "bonmin", "rule", "rule-tuned", "eco-map")
+
 PROBLEM = Problem("gearshift", "the gear over a given speed trace (time steps)", _train,
-                  _section, _render, _summary)
+                  _section, _render, _summary, _evaluate, _markdown, _text)

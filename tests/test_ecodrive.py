@@ -1,0 +1,287 @@
+"""The eco-drive problem in Python: step model, missions and band, the DP against brute force,
+the shield, the closed loop and its baselines, the equal-trip-time search, the relaxed cost
+against the step model, and the network's ONNX head."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ecogear.config import load_config
+from ecogear.cycles import KMH, load_route
+from ecogear.ecodrive.controllers import CruiseControl, DPController, RouteDPController
+from ecogear.ecodrive.dp import MissionTable, Weights, lattice_for, solve
+from ecogear.ecodrive.features import segments
+from ecogear.ecodrive.loss import StepModel
+from ecogear.ecodrive.mission import Mission, band, mission_from_route
+from ecogear.ecodrive.pcc import PCCRule
+from ecogear.ecodrive.physics import DistanceModel, steady_time_weight
+from ecogear.ecodrive.setup import EcoSetup
+from ecogear.ecodrive.sim import Decision, shield, simulate
+from ecogear.ecodrive.tradeoff import at_trip_time
+from ecogear.errors import EcogearError
+from ecogear.route import Route
+from ecogear.solvers.ecomap import EcoMapParams, EcoMapTable
+from ecogear.vehicle import Vehicle
+
+ECO = EcoMapParams(4.0, 0.0, 1)
+
+
+def _cfg(preset: str = "truck4", **eco):
+    cfg = load_config(preset=preset)
+    return dataclasses.replace(cfg, problem=dataclasses.replace(cfg.problem, kind="ecodrive"),
+                               ecodrive=dataclasses.replace(cfg.ecodrive, **eco))
+
+
+@pytest.fixture(scope="module")
+def truck4():
+    cfg = _cfg()
+    veh = Vehicle(cfg)
+    return EcoSetup(cfg, veh, DistanceModel(veh, cfg.ecodrive.step_m), ECO, EcoMapTable(veh))
+
+
+def _route(grades, limit_kmh=100.0, step=500.0, flying=True) -> Route:
+    d = step * np.arange(len(grades))
+    return Route("test", d, np.full(len(d), limit_kmh * KMH), np.array(grades, float),
+                 np.zeros(len(d)), flying=flying)
+
+
+def test_a_distance_step_is_the_time_step_model(truck4):
+    """A step of Δs from v0 to v1 books what the gear-only model books for the same motion:
+    the time step of Δt = 2 Δs / (v0 + v1) at the constant acceleration between them."""
+    m = truck4.model
+    v0, v1, grade = 20.0, 21.0, 0.02
+    st = m.steps(v0, v1, grade)
+    dt = 2 * 50.0 / (v0 + v1)
+    cfg = dataclasses.replace(truck4.cfg, problem=dataclasses.replace(truck4.cfg.problem,
+                                                                      dt_s=dt))
+    ref = Vehicle(cfg).step_table(np.array([v0]), np.array([(v1 - v0) / dt]),
+                                  np.array([grade]))
+    assert np.allclose(st.energy_j, ref.energy_j[0], rtol=1e-12)
+    assert np.array_equal(st.feasible, ref.feasible[0])
+    assert st.dt_s == pytest.approx(dt)
+
+
+def test_the_route_grid_keeps_the_altitude_and_the_stops():
+    cfg = _cfg()
+    r = Route("s", np.array([0.0, 1000.0, 1012.0, 3000.0, 3030.0, 5000.0]),
+              np.array([80, 80, 0, 80, 0, 80]) * KMH, np.array([0.0, 0.04, 0.04, -0.02, 0, 0]),
+              np.array([0, 0, 30.0, 0, 20.0, 0]))
+    m = mission_from_route(r, cfg, 30.0)
+    h = np.concatenate([[0], np.cumsum(0.5 * (r.grade[1:] + r.grade[:-1]) * np.diff(r.distance_m))])
+    assert m.grade.sum() * 50.0 == pytest.approx(h[-1], abs=1e-9)  # potential energy exact
+    stops = np.flatnonzero(m.limit == 0)
+    assert list(stops) == [20, 61, 100]  # 1012 m, 3030 m and the end
+    assert m.stop_s[20] == 30.0 and m.stop_s[61] == 20.0
+
+
+def test_stops_a_step_apart_are_merged():
+    """A step cannot start and end at a standstill: the second stop takes both times."""
+    cfg = _cfg()
+    r = Route("s", np.array([0.0, 1000.0, 1050.0, 3000.0]), np.array([80, 0, 0, 80]) * KMH,
+              np.zeros(4), np.array([0, 10.0, 5.0, 0]))
+    m = mission_from_route(r, cfg, 30.0)
+    assert m.limit[20] > 0 and m.limit[21] == 0 and m.stop_s[21] == 15.0
+
+
+def test_the_band_brakes_in_time_for_every_lower_limit():
+    e = _cfg().ecodrive
+    limit = np.full(30, 100 * KMH, np.float32)
+    limit[12], limit[25] = 60 * KMH, 0.0
+    hi, lo = band(limit, 80 * KMH, e, 1.0)
+    assert hi.dtype == np.float32 and np.all(lo <= hi) and np.all(hi <= limit)
+    assert hi[0] == np.float32(85 * KMH) and lo[0] == np.float32(72 * KMH)
+    # never faster than braking at 1 m/s^2 over the 50 m steps can bring down
+    assert np.all(hi[:-1] ** 2 <= hi[1:] ** 2 + 2 * 1.0 * 50.0 + 1e-3)
+    assert hi[25] == 0 and hi[24] == pytest.approx(10.0)
+    hb, lb = band(np.stack([limit, limit]), np.array([80 * KMH, 70 * KMH]), e, 1.0)
+    assert np.array_equal(hb[0], hi) and hb[1][0] == np.float32(75 * KMH)
+
+
+def test_the_dp_finds_the_brute_force_optimum():
+    """Every end-speed sequence on a coarse lattice and every gear sequence of a 3-step
+    window, costed by the step model: the DP's plan and objective are the best of them."""
+    cfg = _cfg(grid_kmh=2.0)
+    veh = Vehicle(cfg)
+    model = DistanceModel(veh, 50.0)
+    lat = lattice_for(cfg, model)
+    m = Mission("t", 50.0, np.array([0.02, -0.01, 0.03, 0.0]), np.full(5, 25.0), np.zeros(5),
+                True, 80 * KMH, 80 * KMH)
+    table = MissionTable(m, model, lat, 3)
+    hi = np.full(3, np.float32(85 * KMH))
+    lo = np.full(3, np.float32(72 * KMH))
+    w = Weights(90_000.0, 1e6, 15_000.0, 1.2)
+    v0, g0 = 21.7, 3
+    plan = solve(table, 0, v0, g0, hi, lo, w, 12 * KMH)
+    speeds = lat.speed(np.arange(lat.size))
+    cand = speeds[(speeds >= lo[0] - 12 * KMH - 1e-9) & (speeds <= hi[0] + 1e-9)]
+    best = math.inf
+    for vs in itertools.product(cand, repeat=3):
+        v = (v0, *vs)
+        lo_c, hi_c = model.comfort_range(np.array(v[:-1]))
+        if np.any(np.array(v[1:]) < lo_c - 1e-9) or np.any(np.array(v[1:]) > hi_c + 1e-9):
+            continue
+        st = model.steps(np.array(v[:-1]), np.array(v[1:]), m.grade[:3])
+        for gs in itertools.product(range(veh.num_gears), repeat=3):
+            if not all(st.feasible[k, g] for k, g in enumerate(gs)):
+                continue
+            cost = sum(st.energy_j[k, g] + w.time_w * st.dt_s[k]
+                       + w.band_j_per_mps * max(float(lo[k]) - v[k + 1], 0.0)
+                       for k, g in enumerate(gs))
+            cost += w.shift_j * sum(a != b for a, b in zip((g0, *gs), gs, strict=False))
+            cost -= w.terminal_ke * 0.5 * model.delta_m * v[3] ** 2
+            best = min(best, cost)
+    assert plan.objective == pytest.approx(best, rel=1e-6)  # the tables are float32
+
+
+def test_the_shield_makes_a_decision_drivable(truck4):
+    m = truck4.model
+    # beyond the band and comfort (on a descent, where the motor can give it): clipped
+    s = shield(m, 15.0, -0.03, 23.6, 13.9, Decision(40.0, 3))
+    assert s.speed == pytest.approx(float(m.comfort_range(15.0)[1]))
+    assert s.clipped and m.steps(15.0, s.speed, -0.03).feasible[s.gear]
+    # on the flat, 600 kW do not give 1 m/s^2 at 72 km/h: as fast as the strongest gear can
+    s = shield(m, 20.0, 0.0, 23.6, 20.0, Decision(40.0, 3))
+    g, reach = m.max_effort(20.0, 23.6, 0.0, 3)
+    assert s.speed == pytest.approx(reach) and s.gear == g
+    assert s.speed < float(m.comfort_range(20.0)[1])
+    # a climb beyond the motor: the strongest gear, as fast as it can
+    s = shield(m, 20.0, 0.12, 23.6, 20.0, Decision(21.0, 3))
+    assert s.speed < 20.0 and m.steps(20.0, s.speed, 0.12).feasible[s.gear]
+    # first gear cannot turn at 80 km/h: the best-scoring gear that can
+    s = shield(m, 22.0, 0.0, 23.6, 20.0, Decision(22.0, 0, np.array([5.0, 1.0, 4.0, 2.0])))
+    assert s.gear == 2 and s.regeared
+
+
+def test_cruise_control_holds_the_set_speed_on_a_gentle_road(truck4):
+    m = mission_from_route(_route([0.0, 0.01, -0.005, 0.0] * 3), truck4.cfg, 30.0)
+    r = simulate(m, CruiseControl(truck4.driver()), truck4.cfg, truck4.model, truck4.driver())
+    assert np.allclose(r.speeds, 80 * KMH) and r.over_violations == r.under_violations == 0
+    assert r.time_s == pytest.approx(m.length_m / (80 * KMH))
+
+
+def test_pcc_coasts_before_a_descent_and_gains_on_it(truck4):
+    """VECTO's use cases on a 4 % descent (rows 500 m apart, the descent from 2.5 km): the
+    speed falls before the crest, rises to the band's top on the descent instead of braking,
+    and coasts back to the set speed; on a road without such a descent it is cruise control."""
+    m = mission_from_route(_route([0.0] * 6 + [-0.04] * 3 + [0.0] * 6), truck4.cfg, 30.0)
+    pcc = simulate(m, PCCRule(truck4.cfg, truck4.model, truck4.driver()), truck4.cfg,
+                   truck4.model, truck4.driver())
+    crest = int(2500 / 50)
+    assert pcc.speeds[crest] < 75 * KMH  # coasted before the crest, not below the band
+    assert pcc.speeds.min() >= 72 * KMH - 1e-6
+    assert pcc.speeds.max() == pytest.approx(85 * KMH, abs=1e-5)  # the band's top
+    assert pcc.speeds[-1] == pytest.approx(80 * KMH, abs=1e-5)
+    assert pcc.over_violations == pcc.under_violations == 0
+    gentle = mission_from_route(_route([0.0, 0.01, -0.005, 0.0] * 3), truck4.cfg, 30.0)
+    pcc = simulate(gentle, PCCRule(truck4.cfg, truck4.model, truck4.driver()), truck4.cfg,
+                   truck4.model, truck4.driver())
+    cc = simulate(gentle, CruiseControl(truck4.driver()), truck4.cfg, truck4.model,
+                  truck4.driver())
+    assert np.array_equal(pcc.speeds, cc.speeds) and pcc.energy_j == cc.energy_j
+
+
+def test_the_receding_dp_approaches_the_whole_route_dp(truck4):
+    m = mission_from_route(_route([0.0, 0.03, 0.03, -0.03, -0.03, 0.0, 0.02, -0.02, 0.0]),
+                           truck4.cfg, 30.0)
+    lam = steady_time_weight(truck4.model, 80 * KMH)
+    dp = simulate(m, DPController(truck4.cfg, truck4.model, lam), truck4.cfg, truck4.model,
+                  truck4.driver())
+    route = simulate(m, RouteDPController(truck4.cfg, truck4.model, lam), truck4.cfg,
+                     truck4.model, truck4.driver())
+    cc = simulate(m, CruiseControl(truck4.driver()), truck4.cfg, truck4.model,
+                  truck4.driver())
+    j = [r.objective_j + lam * r.time_s for r in (dp, route, cc)]
+    assert j[1] <= j[0] + 1.0 and j[0] < j[2]  # the bound is a bound; the MPC beats cc
+    assert dp.over_violations == dp.under_violations == 0
+
+
+def test_the_derived_time_weight_makes_the_set_speed_the_flat_road_optimum(truck4):
+    lam = steady_time_weight(truck4.model, 80 * KMH)
+    m = truck4.model
+    v = np.linspace(70, 90, 41) * KMH
+    st = m.steps(v, v, np.zeros_like(v))
+    cost = (np.where(st.feasible, st.energy_j, np.inf).min(-1) + lam * st.dt_s)
+    assert v[int(np.argmin(cost))] == pytest.approx(80 * KMH, abs=0.5 * KMH)
+
+
+def test_the_trip_time_search_brackets_and_interpolates():
+    """A controller whose trip time falls with the weight: the search lands within its
+    tolerance and interpolates the objective to the target."""
+
+    class R:
+        def __init__(self, w):
+            self.time_s = 1000.0 * (80_000.0 / w) ** 0.3
+            self.objective_j = 2e7 - 1e4 * self.time_s
+            self.booked_energy_j = self.objective_j
+
+    cal = at_trip_time(R, 1000.0 * (80_000 / 50_000) ** 0.3, 70_000, 100_000)
+    assert abs(cal.time_error) < 2e-4
+    assert cal.objective_j == pytest.approx(2e7 - 1e4 * 1000.0 * 1.6 ** 0.3, rel=1e-6)
+    out = at_trip_time(R, 10.0, 70_000, 100_000, limits=(20_000, 400_000))  # unreachable
+    assert out.time_w == 400_000 and out.time_error > 0.5
+
+
+def test_the_relaxed_cost_is_the_step_model(truck4):
+    sm = StepModel.of(truck4.vehicle, 50.0)
+    rng = np.random.default_rng(1)
+    v0 = rng.uniform(15, 24, 2000)
+    v1 = v0 + rng.uniform(-2, 1, 2000)
+    gr = rng.uniform(-0.06, 0.06, 2000)
+    st = truck4.model.steps(v0, v1, gr)
+    e, pen, dt, a = (x.numpy() for x in sm.costs(*(torch.tensor(x, dtype=torch.float32)
+                                                   for x in (v0, v1, gr))))
+    f = st.feasible
+    assert np.array_equal(pen == 0, f)  # the penalty is on exactly the infeasible gears
+    rel = np.abs(e[f] - st.energy_j[f]) / np.maximum(np.abs(st.energy_j[f]), 1e3)
+    assert rel.max() < 3e-3  # float32
+
+
+def test_the_network_exports_its_continuous_head_and_the_reader_accepts_only_that():
+    import onnx
+    import onnxruntime as ort
+
+    from ecogear.codegen.ir import read_graph
+    from ecogear.nn.export import to_onnx
+    from ecogear.nn.model import GearNet
+    from ecogear.nn.spec import NetSpec
+
+    torch.manual_seed(0)
+    net = GearNet(NetSpec(30, 4, (16, 16), 10.0, False, 1, segments(30, 4))).eval()
+    model = to_onnx(net)
+    ir = read_graph(model, "m.onnx")
+    assert (ir.horizon, ir.num_gears, ir.continuous, ir.num_inputs) == (30, 4, 1, 67)
+    x = np.random.default_rng(0).normal(size=(3, 67)).astype(np.float32)
+    logits, u = ort.InferenceSession(model.SerializeToString()).run(["logits", "u"], {"x": x})
+    with torch.no_grad():
+        out = net.outputs(torch.from_numpy(x)).numpy()
+    assert np.allclose(logits, out[..., :4], atol=1e-6) and np.allclose(u, out[..., 4:],
+                                                                        atol=1e-6)
+    bad = onnx.ModelProto()
+    bad.CopyFrom(model)
+    split = next(t for t in bad.graph.initializer if t.name == "split")
+    split.CopyFrom(onnx.numpy_helper.from_array(np.array([4, 2], np.int64), "split"))
+    with pytest.raises(EcogearError, match="split of the last axis"):
+        read_graph(bad, "bad.onnx")
+
+
+def test_epa65_return_is_the_same_road_driven_back():
+    out, back = load_route("epa65"), load_route("epa65-return")
+    assert back.length_m == pytest.approx(out.length_m)
+    s = np.linspace(0, out.length_m, 500)
+    assert np.allclose(back.grade_at(s), -out.grade_at(out.length_m - s))
+    assert back.grade.min() < -0.02  # descents steeper than -2 %
+
+
+def test_a_bad_eco_drive_config_is_one_line():
+    cfg = _cfg()
+    from ecogear.config import _validate
+
+    bad = dataclasses.replace(cfg, ecodrive=dataclasses.replace(cfg.ecodrive, horizon_m=1234.0))
+    with pytest.raises(EcogearError, match="ecodrive.horizon_m: must be 2 to 64 whole steps"):
+        _validate(bad, "t.toml")
