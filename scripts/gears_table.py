@@ -1,5 +1,5 @@
-"""NN vs DP cost per cross target from 2 to 12 gears and at horizons 8 and 16: the README's
-table.
+"""NN vs DP cost per cross target from 2 to 12 gears and at horizons 8 and 16: the manual's
+table (docs/benchmarks.md).
 
     python3 scripts/gears_table.py [WORK]
 

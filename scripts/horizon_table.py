@@ -1,4 +1,5 @@
-"""What the horizon buys on the trucks, N dt in {8, 16, 32} s: the README's table.
+"""What the horizon buys on the trucks, N dt in {8, 16, 32} s: the manual's table
+(docs/benchmarks.md).
 
     python3 scripts/horizon_table.py [WORK]
 

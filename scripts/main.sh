@@ -3,4 +3,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
-.venv/bin/ecogear-demo --out results --readme README.md "$@"
+.venv/bin/ecogear-demo --out results --readme README.md --docs docs "$@"

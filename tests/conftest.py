@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # `pytest -m "not slow"`; CI runs everything.
 SLOW_FIXTURES = {"trained_model", "host", "arm", "aarch64", "cortex_m7", "decay_model",
                  "decay_host", "decay_arm", "grade_model", "grade_host", "grade_arm", "bench",
-                 "dp_builds", "dwell_dp", "fmu_out", "arm_cal"}
+                 "dp_builds", "dwell_dp", "fmu_out", "arm_cal", "eco_model", "eco_host"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -403,3 +403,24 @@ def grade_host(grade_model, tmp_path_factory):
 def grade_arm(grade_model, tmp_path_factory):
     _need_cross_tools()
     return _generate(grade_model, tmp_path_factory, "arm")
+
+
+# README's quick eco-drive training (examples/ecodrive_quick.toml): the eco-drive tests'
+# model
+QUICK_ECODRIVE = Path(__file__).resolve().parents[1] / "examples" / "ecodrive_quick.toml"
+
+
+@pytest.fixture(scope="session")
+def eco_model(tmp_path_factory):
+    def make(out: Path) -> None:
+        r = run_cli("ecogear-train", "--preset", "truck4", "--config", str(QUICK_ECODRIVE),
+                    "--out", str(out), "--no-progress")
+        assert r.returncode == 0, r.stderr
+
+    return shared_dir(tmp_path_factory, "eco_model", make)
+
+
+@pytest.fixture(scope="session")
+def eco_host(eco_model, tmp_path_factory):
+    """The quick eco-drive model generated and built for the host."""
+    return _generate(eco_model, tmp_path_factory, "host")

@@ -25,54 +25,11 @@ from ecogear.ecodrive.sim import simulate
 from ecogear.solvers.ecomap import EcoMapParams, EcoMapTable
 from ecogear.vehicle import Vehicle
 
-from .conftest import _need_cross_tools, run_cli, shared_dir
+from .conftest import _generate, _need_cross_tools, run_cli
 
 pytestmark = pytest.mark.slow
 
-TOML = """
-[problem]
-kind = "ecodrive"
-[training]
-epochs = 8
-cycles = ["arb-transient"]
-validation_cycle = "arb-transient"
-[ecodrive]
-synthetic_routes = 3
-synthetic_length_m = 10000.0
-validation_routes = 1
-windows_per_point = 2
-rounds = 2
-compile_loss = false
-training_routes = ["epa65"]
-routes = ["epa65"]
-"""
-TOL_SPEED = 1e-3  # m/s, the target speed C against Python (README)
-
-
-@pytest.fixture(scope="session")
-def eco_model(tmp_path_factory):
-    def make(out):
-        toml = out.parent / "eco_small.toml"
-        toml.write_text(TOML, encoding="utf-8")
-        r = run_cli("ecogear-train", "--preset", "truck4", "--config", str(toml), "--out",
-                    str(out), "--no-progress")
-        assert r.returncode == 0, r.stderr
-
-    return shared_dir(tmp_path_factory, "eco_model", make)
-
-
-def _gen(model, tmp_path_factory, target: str):
-    def make(out):
-        r = run_cli("ecogear-codegen", "--model", str(model), "--target", target, "--out",
-                    str(out), "--build")
-        assert r.returncode == 0, r.stderr
-
-    return shared_dir(tmp_path_factory, f"eco_gen_{model.name}_{target}", make)
-
-
-@pytest.fixture(scope="session")
-def eco_host(eco_model, tmp_path_factory):
-    return _gen(eco_model, tmp_path_factory, "host")
+TOL_SPEED = 1e-3  # m/s, the target speed C against Python (docs/ecodrive.md)
 
 
 def _setup(model) -> EcoSetup:
@@ -100,7 +57,7 @@ def test_the_self_test_passes_on_the_host(eco_host):
 @pytest.mark.parametrize("target", ["arm", "aarch64", "cortex-m7"])
 def test_the_self_test_passes_on_every_target(eco_model, tmp_path_factory, target):
     _need_cross_tools()
-    gen = _gen(eco_model, tmp_path_factory, target)
+    gen = _generate(eco_model, tmp_path_factory, target)
     r = _run(TARGETS[target].command(str(gen / "build" / "ecogear_selftest")))
     assert r.returncode == 0, r.stdout + r.stderr
     assert " 0 failures" in r.stdout

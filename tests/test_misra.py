@@ -1,6 +1,6 @@
 """MISRA C:2012 with cppcheck's add-on over the generated sources and c_runtime/, the network
-(with and without --calibration), the AUTOSAR runnable (over its test RTE's header) and the
-DP routine, in the arm, aarch64, portable and
+(with and without --calibration), the AUTOSAR runnable (over its test RTE's header), the
+DP routine and the eco-drive network's routine, in the arm, aarch64, portable and
 bare-metal (Cortex-M7) configurations: no finding against a mandatory or required rule, and
 every advisory finding recorded in codegen/MISRA.md (and every record still used)."""
 
@@ -67,7 +67,7 @@ def findings(src: Path, files: list[str], config: str) -> list[tuple[str, str, s
 
 
 @pytest.fixture(scope="module")
-def all_findings(host, dp_builds, trained_model, tmp_path_factory):
+def all_findings(host, dp_builds, trained_model, eco_host, tmp_path_factory):
     from .conftest import run_cli
 
     # the network with run-time calibration, and its AUTOSAR component
@@ -79,7 +79,8 @@ def all_findings(host, dp_builds, trained_model, tmp_path_factory):
 
     kinds = [("network", host, ["ecogear_controller.c", "ecogear_weights.c"]),
              ("network --calibration", cal, ["ecogear_controller.c", "autosar/ecogear_swc.c"]),
-             ("dp", dp_builds["host"], ["ecogear_controller.c"])]
+             ("dp", dp_builds["host"], ["ecogear_controller.c"]),
+             ("eco-drive", eco_host, ["ecogear_controller.c", "ecogear_weights.c"])]
 
     def one_kind(kind):  # the configurations one after the other: cppcheck writes its dump
         _, src, files = kind  # files beside the sources

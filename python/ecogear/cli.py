@@ -59,7 +59,7 @@ def _run(prog: str, body: Callable[[], int | None]) -> int:
 def eval_main(argv: Sequence[str] | None = None) -> int:
     from .controllers import KNOWN
     from .cycles import BUNDLED
-    from .ecodrive.evaluate import CONTROLLERS as ECO_CONTROLLERS
+    from .ecodrive.names import CONTROLLERS as ECO_CONTROLLERS
 
     p = _parser("ecogear-eval", "Run controllers in closed loop over driving cycles (the "
                                 "gear-only problem) or routes (--problem ecodrive).")
@@ -111,7 +111,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p = _parser("ecogear-train", "Train the soft-argmax NN optimiser on the MIMPC cost.")
     p.add_argument("--out", metavar="DIR", required=True,
                    help="artifact folder: model.pt, model.onnx, manifest.json")
-    p.add_argument("--epochs", type=int, help="override training.epochs")
+    p.add_argument("--epochs", type=int,
+                   help="override the problem's epochs (training.epochs; ecodrive.epochs)")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUT/checkpoint.pt of an interrupted run")
     p.add_argument("--preview", choices=PREVIEW_MODELS,
@@ -132,8 +133,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         if args.epochs is not None:
             if args.epochs <= 0:
                 raise EcogearError(f"--epochs: must be > 0, got {args.epochs}")
-            cfg = dataclasses.replace(
-                cfg, training=dataclasses.replace(cfg.training, epochs=args.epochs))
+            from .problems import with_epochs
+
+            cfg = with_epochs(cfg, args.epochs)
         if args.preview is not None:
             if args.preview == "recorded" and not cfg.preview.recorded_dir:
                 raise EcogearError("--preview recorded: needs preview.recorded_dir in the "
@@ -279,9 +281,11 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         model = Path(args.model)
         if args.work and Path(args.work).exists() and not Path(args.work).is_dir():
             raise EcogearError(f"--work: {args.work} exists and is not a folder")
-        read_manifest(model)  # a missing or damaged folder fails before torch is imported
-        from .bench.run import run_bench
-        from .bench.table import format_bench
+        manifest = read_manifest(model)  # a damaged folder fails before torch is imported
+        from .problems import of_manifest
+
+        problem = of_manifest(manifest)
+        run_bench, format_bench = problem.bench, problem.bench_table
 
         def log(msg: str) -> None:
             print(f"== {msg}", flush=True)

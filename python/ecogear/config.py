@@ -147,7 +147,8 @@ class EcoDriveConfig:
     # many more to select its snapshot on, with the training routes), that many windows per
     # point of each road to start with, then rounds that add the states its own closed loop
     # drives into (ecogear.ecodrive.train).
-    synthetic_routes: int = _pos(default=20)
+    epochs: int = _pos(default=50)
+    synthetic_routes: int = _pos(default=16)
     synthetic_length_m: float = _pos(default=30_000.0)
     validation_routes: int = _nonneg(default=3)
     windows_per_point: int = _pos(default=4)

@@ -116,9 +116,10 @@ def _models(out: Path, preset: str) -> dict[str, Path]:
             **{p: root / f"model_{p}" for p in STUDY_PREVIEWS[preset]}}
 
 
-def run(out: Path, presets: Sequence[str], readme: Path | None) -> None:
+def run(out: Path, presets: Sequence[str], readme: Path | None,
+        docs: Path | None = None) -> None:
     from .cli import bench_main, codegen_main
-    from .report import splice_readme
+    from .report import splice_docs, splice_readme
 
     print("== train " + ", ".join(f"{p} ({', '.join(_models(out, p))})" for p in presets),
           flush=True)
@@ -188,33 +189,45 @@ def run(out: Path, presets: Sequence[str], readme: Path | None) -> None:
                        "--markdown", str(root / "bench.md")]):
             raise EcogearError("benchmark failed")
 
+    for preset in (p for p in presets if p in ECO_VEHICLES):
+        print(f"== benchmark ({preset}'s eco-drive routine on every target)", flush=True)
+        root = out / preset
+        if bench_main(["--model", str(root / "model_eco"), "--work", str(root / "bench_eco"),
+                       "--json", str(root / "bench_eco.json"),
+                       "--markdown", str(root / "bench_eco.md")]):
+            raise EcogearError(f"{preset}: eco-drive benchmark failed")
+
     print("== preview study of every vehicle", flush=True)
     _parallel([(_study, [preset, str(out)]) for preset in presets])
 
     if "default" in presets:
         _preview_figure(out / "default")
-    if readme is not None:
+    if docs is not None:
         for preset in presets:
             root = out / preset
-            splice_readme(readme, (root / "eval.md").read_text(encoding="utf-8"),
-                          _readme_name("results", preset))
-            splice_readme(readme, (root / "previews.md").read_text(encoding="utf-8"),
-                          _readme_name("previews", preset))
+            splice_docs(docs, (root / "eval.md").read_text(encoding="utf-8"),
+                        _readme_name("results", preset))
+            splice_docs(docs, (root / "previews.md").read_text(encoding="utf-8"),
+                        _readme_name("previews", preset))
             if preset in ECO_VEHICLES:
-                splice_readme(readme, (root / "ecodrive.md").read_text(encoding="utf-8"),
-                              f"ecodrive-{preset}")
+                splice_docs(docs, (root / "ecodrive.md").read_text(encoding="utf-8"),
+                            f"ecodrive-{preset}")
                 for route in ECO_FIGURES:
                     for kind in ("front", "speed"):
-                        src = root / "plots_eco" / f"{route}_{kind}.png"
-                        dst = readme.parent / "docs" / f"ecodrive_{preset}_{route}_{kind}.png"
-                        dst.parent.mkdir(exist_ok=True)
-                        shutil.copyfile(src, dst)
+                        shutil.copyfile(root / "plots_eco" / f"{route}_{kind}.png",
+                                        docs / f"ecodrive_{preset}_{route}_{kind}.png")
         if "default" in presets:
-            splice_readme(readme, (out / "default/bench.md").read_text(encoding="utf-8"),
-                          "bench")
-            figure = readme.parent / "docs" / PREVIEW_FIGURE
-            figure.parent.mkdir(exist_ok=True)
-            shutil.copyfile(out / "default/plots_planner" / PREVIEW_FIGURE, figure)
+            splice_docs(docs, (out / "default/bench.md").read_text(encoding="utf-8"), "bench")
+            shutil.copyfile(out / "default/plots_planner" / PREVIEW_FIGURE,
+                            docs / PREVIEW_FIGURE)
+        eco_bench = [p for p in ECO_VEHICLES if (out / p / "bench_eco.md").is_file()]
+        if eco_bench:
+            splice_docs(docs, "\n".join(f"**{p}**\n\n" + (out / p / "bench_eco.md").read_text(
+                encoding="utf-8") for p in eco_bench), "ecodrive-bench")
+    if readme is not None:
+        from .summary import summary_table
+
+        splice_readme(readme, summary_table(out, presets), "summary")
 
 
 def _preview_figure(root: Path) -> None:
@@ -242,7 +255,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--vehicle", action="append", choices=tuple(VEHICLES),
                    help="a vehicle preset; repeatable (default: " + ", ".join(VEHICLES) + ")")
     p.add_argument("--readme", metavar="PATH",
-                   help="splice the tables into this README between its markers")
+                   help="splice the key-results table into this README between its markers")
+    p.add_argument("--docs", metavar="DIR",
+                   help="splice the result tables and figures into the manual's pages in DIR")
     args = p.parse_args(argv)
     presets = tuple(dict.fromkeys(args.vehicle or VEHICLES))
 
@@ -250,7 +265,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise EcogearError(f"--out: {out} exists and is not a folder")
-        run(out, presets, Path(args.readme) if args.readme else None)
+        run(out, presets, Path(args.readme) if args.readme else None,
+            Path(args.docs) if args.docs else None)
         return 0
 
     return _run("ecogear-demo", body)

@@ -80,6 +80,17 @@ def format_markdown(results: dict[str, Any]) -> str:
 
 
 
+def splice_docs(docs: Path, table_md: str, name: str) -> Path:
+    """splice_readme into the page of the manual (docs/*.md) that holds the `name` markers;
+    returns that page."""
+    begin = f"<!-- {name}:begin -->"
+    pages = [p for p in sorted(docs.glob("*.md")) if begin in p.read_text(encoding="utf-8")]
+    if len(pages) != 1:
+        raise EcogearError(f"{docs}: {len(pages)} pages with the {begin} marker, expected one")
+    splice_readme(pages[0], table_md, name)
+    return pages[0]
+
+
 def splice_readme(readme: Path, table_md: str, name: str = "results") -> None:
     """Replaces the text between the `<!-- name:begin -->` and `<!-- name:end -->` markers
     with a freshly generated table."""

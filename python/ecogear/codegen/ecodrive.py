@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..config import Config
 from ..cycles import KMH, MAX_GRADE
 from ..ecodrive.features import SLACK_KMH, TIME_UNIT_W, end_speeds, inputs
 from ..ecodrive.mission import band
@@ -131,6 +132,20 @@ def _ecu(s: EcoSetup) -> dict:
             "ecu_limit": ", ".join(lit(v) for v in lim_pts[: ECU_POINTS + k])}
 
 
+def setup_of(manifest: dict, model_dir: Path, cfg: Config | None = None) -> EcoSetup:
+    """The eco-drive setup a model folder was trained with: its config (or `cfg`, the same
+    with --prefix) and the eco-map calibration it recorded."""
+    from ..config import config_from_dict
+    from ..ecodrive.physics import DistanceModel
+
+    if cfg is None:
+        cfg = config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
+                               model_dir)
+    vehicle = Vehicle(cfg)
+    return EcoSetup(cfg, vehicle, DistanceModel(vehicle, cfg.ecodrive.step_m),
+                    EcoMapParams(**manifest["problem"]["eco_map"]), EcoMapTable(vehicle))
+
+
 def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
                     bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
                     calibration: bool = False) -> tuple[dict[str, str], dict]:
@@ -145,13 +160,8 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         raise EcogearError(f"{model_dir}/model.onnx: an eco-drive network has one continuous "
                            f"output per step (the end speed), this one has {ir.continuous}")
     problem = manifest["problem"]
-    vehicle = Vehicle(cfg)
-    e = cfg.ecodrive
-    from ..ecodrive.physics import DistanceModel
-
-    eco = problem["eco_map"]
-    s = EcoSetup(cfg, vehicle, DistanceModel(vehicle, e.step_m), EcoMapParams(**eco),
-                 EcoMapTable(vehicle))
+    s = setup_of(manifest, model_dir, cfg)
+    vehicle, e = s.vehicle, cfg.ecodrive
     n, g = ir.horizon, ir.num_gears
     layout = manifest["input"]["layout"]
     v, mot = cfg.vehicle, cfg.motor

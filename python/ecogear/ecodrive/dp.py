@@ -360,3 +360,31 @@ def _recover(choice_b, choice_g, b0, g0, n):  # pragma: no cover - compiled
         out_g[k] = choice_g[k, a, gp]
         a, gp = out_b[k], out_g[k]
     return out_b, out_g
+
+
+def stage_evaluations(table: MissionTable, i0: int, v0: float, hi: np.ndarray,
+                      lo: np.ndarray, slack_mps: float) -> int:
+    """How many (state, next speed, gear) transitions solve() evaluates for this window: the
+    same loop bounds as its kernels (a deterministic count of its work)."""
+    lat = table.lattice
+    lo = np.asarray(lo, dtype=float)
+    top = np.minimum(lat.floor_index(hi), lat.size - 1)
+    bottom = np.maximum(lat.ceil_index(lo - slack_mps), 0)
+    energy, d_top, first = table.block(i0)
+    bottom = _floors(d_top, i0 - first, int(lat.floor_index(v0)), top, bottom,
+                     lat.ceil_index(lo - FLOOR_SLACK_KMH * KMH), lat.reach, FLOOR_MARGIN)
+    return int(_count(d_top, i0 - first, table.d_lo, table.d_hi, table.first_gear, len(hi),
+                      top, bottom, lat.reach, energy.shape[3]))
+
+
+@numba.njit(cache=True)
+def _count(d_top, off, d_lo, d_hi, first_gear, n, top, bottom, reach,
+           g_count):  # pragma: no cover - compiled
+    total = (top[0] - bottom[0] + 1) * g_count  # the first step from v0
+    for k in range(n - 1, 0, -1):
+        for a in range(bottom[k - 1], top[k - 1] + 1):
+            d0 = max(d_lo[a], bottom[k] - a + reach)
+            d1 = min(d_hi[a], top[k] - a + reach, d_top[off + k, a])
+            if d1 >= d0:
+                total += (d1 - d0 + 1) * (g_count - first_gear[a])
+    return total

@@ -28,13 +28,12 @@ from ..errors import EcogearError
 from ..solvers.ecomap import EcoMapParams
 from .controllers import CruiseControl, DPController, GearOnlyCruise, RouteDPController
 from .mission import Mission
+from .names import CALIBRATED, CONTROLLERS
 from .pcc import PCCRule
 from .setup import EcoSetup, eco_setup
 from .sim import MissionResult, simulate
 from .tradeoff import at_trip_time
 
-CONTROLLERS = ("cc", "pcc", "nn-gearshift", "dp", "dp-route", "nn", "c")
-CALIBRATED = ("dp", "dp-route", "nn", "c")  # they have a time weight: run at cc's trip time
 FRONT = ("dp", "nn")  # their energy-time fronts
 FRONT_FACTORS = (0.6, 0.75, 0.9, 1.0, 1.15, 1.35, 1.6)  # of the derived time weight
 BRACKET = (0.8, 1.25)  # the equal-time search starts within these factors of it

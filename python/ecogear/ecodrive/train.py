@@ -164,7 +164,7 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
         loss_fn = torch.compile(_loss, dynamic=False) if e.compile_loss else _loss
         gen = torch.Generator().manual_seed(tc.seed)
         scorer = _Scorer(s, val_m)
-        epochs = tc.epochs
+        epochs = e.epochs
         rounds = e.rounds
         per_round = -(-epochs // rounds)
         best: dict[str, Any] = {"score": math.inf, "epoch": 0, "net": None}

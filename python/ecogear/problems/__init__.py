@@ -21,6 +21,8 @@ from ..errors import EcogearError
 class Problem:
     kind: str
     description: str
+    # the config field its trainer counts epochs by (ecogear-train --epochs overrides it)
+    epochs_field: tuple[str, str]
     # (cfg, show_progress, checkpoint, resume) -> a result with .net and .metrics
     train: Callable[..., Any]
     # the training metrics -> the manifest's problem-specific entries
@@ -33,6 +35,10 @@ class Problem:
     evaluate: Callable[..., dict]
     markdown: Callable[[dict], str]
     text: Callable[[dict], str]
+    # ecogear-bench: (model_dir, work, log, options) -> results, and (results, markdown) ->
+    # its table
+    bench: Callable[..., dict]
+    bench_table: Callable[..., str]
 
 
 _MODULES = {"gearshift": "ecogear.problems.gearshift", "ecodrive": "ecogear.problems.ecodrive"}
@@ -52,3 +58,12 @@ def of_config(cfg: Config) -> Problem:
 def of_manifest(manifest: dict) -> Problem:
     """A model folder's problem (folders from before eco-drive are gear-only)."""
     return problem(manifest.get("config", {}).get("problem", {}).get("kind", "gearshift"))
+
+
+def with_epochs(cfg: Config, epochs: int) -> Config:
+    """cfg with its problem's epoch count replaced."""
+    import dataclasses
+
+    section, name = of_config(cfg).epochs_field
+    return dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section),
+                                                                    **{name: epochs})})

@@ -73,7 +73,23 @@ def _markdown(res: dict) -> str:
     return format_markdown(res)
 
 
+def _bench(model_dir: Any, work: Any, log: Any, **opts: Any) -> dict:
+    from ..ecodrive.bench import run_eco_bench
+
+    if opts.get("windows") or opts.get("cfg") is not None:
+        raise EcogearError("--windows, --config, --preset: the eco-drive benchmark takes its "
+                           "windows and config from the model (ecodrive.routes)")
+    return run_eco_bench(model_dir, work, log, targets=opts["targets"])
+
+
+def _bench_table(res: dict, markdown: bool = False) -> str:
+    from ..ecodrive.bench import format_eco_bench
+
+    return format_eco_bench(res, markdown)
+
+
 DEFAULT_CONTROLLERS = ("cc", "pcc", "dp", "dp-route")
 
 PROBLEM = Problem("ecodrive", "speed within a band and the gear together along distance",
-                  _train, _section, _render, _summary, _evaluate, _markdown, _markdown)
+                  ("ecodrive", "epochs"), _train, _section, _render, _summary, _evaluate,
+                  _markdown, _markdown, _bench, _bench_table)

@@ -68,7 +68,21 @@ def _text(res: dict) -> str:
     return format_text(res)
 
 
+def _bench(model_dir: Any, work: Any, log: Any, **opts: Any) -> dict:
+    from ..bench.run import run_bench
+
+    return run_bench(model_dir, work, log, **opts)
+
+
+def _bench_table(res: dict, markdown: bool = False) -> str:
+    from ..bench.table import format_bench
+
+    return format_bench(res, markdown=markdown)
+
+
 DEFAULT_CONTROLLERS = ("dp", "bonmin", "rule", "rule-tuned", "eco-map")
 
-PROBLEM = Problem("gearshift", "the gear over a given speed trace (time steps)", _train,
-                  _section, _render, _summary, _evaluate, _markdown, _text)
+PROBLEM = Problem("gearshift", "the gear over a given speed trace (time steps)",
+                  ("training", "epochs"), _train,
+                  _section, _render, _summary, _evaluate, _markdown, _text, _bench,
+                  _bench_table)
