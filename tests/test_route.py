@@ -98,6 +98,49 @@ def test_bundled_routes_are_driven_within_the_truck(trucks, preset, name):
         if stop > 0:
             here = (np.abs(s - at) <= 1.0) & (cycle.speed_mps == 0)
             assert here.sum() >= math.ceil(stop), f"stop at {at} m not kept"
+    _no_phantom_stops(route, cycle)
+
+
+def _no_phantom_stops(route, cycle) -> None:
+    """The car stands only at the route's stops, its start and its end (within a few
+    metres)."""
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (cycle.speed_mps[1:] + cycle.speed_mps[:-1]))])
+    stops = route.distance_m[(route.target_mps == 0) | (route.stop_s > 0)]
+    stops = np.concatenate([stops, [0.0, route.distance_m[-1]]])
+    stand = s[cycle.speed_mps == 0]
+    far = stand[np.min(np.abs(stand[:, None] - stops[None, :]), axis=1) > 5.0]
+    assert len(far) == 0, f"standstills away from any stop: {len(far)}, at {far[:5]} m"
+
+
+@pytest.mark.parametrize("preset", ["default", "truck4", "truck12"])
+def test_no_standstill_away_from_a_stop_on_any_bundled_route(preset):
+    """A lower target closer than a step's own travel once had no end speed that met it but
+    standing still: longhaul-traffic stood seven times where it has no stop (every preset)."""
+    from ecogear.config import load_config
+    from ecogear.route import drive
+    from ecogear.vehicle import Vehicle
+
+    cfg = load_config(preset=preset)
+    vehicle = Vehicle(cfg)
+    for name in ROUTES:
+        route = load_route(name)
+        _no_phantom_stops(route, drive(route, vehicle, cfg.driver, 1.0))
+
+
+def test_a_target_falling_metre_by_metre_is_followed_without_stopping(tmp_path, trucks):
+    """Targets 0.05 km/h lower every metre from 20 m (the review's route): once driven as
+    3.6, 2.2, 3.5, 3.3, 3.5, 0, 3.4, 0.2, ... km/h; the car slows along them instead."""
+    f = tmp_path / "ramp.csv"
+    f.write_text("<s>,<v>\n0,3.6\n" + "".join(f"{20 + k},{3.6 - 0.05 * (k + 1):.2f}\n"
+                                              for k in range(10)) + "200,0\n")
+    route = parse_route_csv(f)
+    cycle = drive(route, trucks["truck4"], trucks["truck4"].cfg.driver, 1.0)
+    v = cycle.speed_mps * 3.6
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (cycle.speed_mps[1:] + cycle.speed_mps[:-1]))])
+    along = (s > 19.0) & (s < 30.0)
+    assert v[along].min() > 3.0  # no dip towards standstill
+    assert np.all(np.diff(v[along]) <= 1e-9)  # slowing, never bouncing
+    _no_phantom_stops(route, cycle)
 
 
 def test_the_driver_loses_speed_on_a_climb_beyond_the_power(tmp_path, trucks):

@@ -155,13 +155,16 @@ class Capability:
 
 def _brake_bounds(v0: float, dist: np.ndarray, v_goal: np.ndarray, b: float,
                   dt: float) -> np.ndarray:
-    """The largest end-of-step speed from v0 after which braking at b still reaches each
-    v_goal within its `dist` (the step itself covers (v0 + v1) dt / 2). From at or below a
-    goal's speed, ending the step at it keeps it wherever it lies."""
+    """The largest end-of-step speed from v0 at which the car meets each lower goal (v_goal,
+    `dist` ahead): braking at b after the step (which covers (v0 + v1) dt / 2) reaches it in
+    time. Never below the goal's own speed: where the step itself passes the goal, ending it
+    at the goal's speed is the most that can be asked of one step (the bound from braking
+    after it is then lower than the goal, down to 0: a goal a metre ahead that is a little
+    slower was met by standing still)."""
     c = v_goal * v_goal + 2.0 * b * dist - b * dt * v0
     root = np.sqrt((b * dt) ** 2 + 4.0 * np.maximum(c, 0.0))
-    bound = np.where(c <= 0, 0.0, 0.5 * (root - b * dt))
-    return np.where(v0 <= v_goal, np.maximum(bound, v_goal), bound)
+    after = np.where(c <= 0, 0.0, 0.5 * (root - b * dt))
+    return np.maximum(after, v_goal)
 
 
 def drive(route: Route, vehicle, driver: DriverConfig, dt: float):
