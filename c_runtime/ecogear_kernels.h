@@ -62,6 +62,16 @@
 #define ECOGEAR_VMLAQ(v, a, b) vmlaq_f32((v), (a), (b))
 #define ECOGEAR_VMLAQ_LANE(v, a, b, l) vmlaq_lane_f32((v), (a), (b), (l))
 #endif
+/* v + a * b and v - a * b, fused where the FPU has VFMA (VFPv4: Cortex-A7/A15/A17; A64); on
+ * NEON without VFPv4 (Cortex-A8/A9, -mfpu=neon) vfmaq_f32 does not exist, and a multiply then
+ * an add (VMLA, VMLS) takes its place: one more rounding, within the self-test's bounds. */
+#if ECOGEAR_USE_NEON && (ECOGEAR_A64 || defined(__ARM_FEATURE_FMA))
+#define ECOGEAR_FMAQ(v, a, b) vfmaq_f32((v), (a), (b))
+#define ECOGEAR_FMSQ(v, a, b) vfmsq_f32((v), (a), (b))
+#elif ECOGEAR_USE_NEON
+#define ECOGEAR_FMAQ(v, a, b) vmlaq_f32((v), (a), (b))
+#define ECOGEAR_FMSQ(v, a, b) vmlsq_f32((v), (a), (b))
+#endif
 #if defined(__SSE2__) && !ECOGEAR_USE_NEON && !defined(ECOGEAR_PORTABLE)
 #include <emmintrin.h>
 #define ECOGEAR_USE_SSE2 1
@@ -223,7 +233,7 @@ static inline float32x4_t ecogear_rt_tanhq_with(float32x4_t x, const ecogear_rt_
         float32x4_t r = vrecpeq_f32(q), t;
         r = vmulq_f32(r, vrecpsq_f32(q, r));
         t = vmulq_f32(p, r);
-        return vfmaq_f32(t, r, vfmsq_f32(p, q, t));
+        return ECOGEAR_FMAQ(t, r, ECOGEAR_FMSQ(p, q, t));
     }
 #endif
 }
@@ -1154,14 +1164,14 @@ static inline void ecogear_rt_dot2(const float *r0, const float *r1, const float
         const float32x4x4_t v = ecogear_rt_ld4q(&px);
         const float32x4x4_t w0 = ecogear_rt_ld4q(&p0);
         const float32x4x4_t w1 = ecogear_rt_ld4q(&p1);
-        a0 = vfmaq_f32(a0, w0.val[0], v.val[0]);
-        a1 = vfmaq_f32(a1, w1.val[0], v.val[0]);
-        a0 = vfmaq_f32(a0, w0.val[1], v.val[1]);
-        a1 = vfmaq_f32(a1, w1.val[1], v.val[1]);
-        a0 = vfmaq_f32(a0, w0.val[2], v.val[2]);
-        a1 = vfmaq_f32(a1, w1.val[2], v.val[2]);
-        a0 = vfmaq_f32(a0, w0.val[3], v.val[3]);
-        a1 = vfmaq_f32(a1, w1.val[3], v.val[3]);
+        a0 = ECOGEAR_FMAQ(a0, w0.val[0], v.val[0]);
+        a1 = ECOGEAR_FMAQ(a1, w1.val[0], v.val[0]);
+        a0 = ECOGEAR_FMAQ(a0, w0.val[1], v.val[1]);
+        a1 = ECOGEAR_FMAQ(a1, w1.val[1], v.val[1]);
+        a0 = ECOGEAR_FMAQ(a0, w0.val[2], v.val[2]);
+        a1 = ECOGEAR_FMAQ(a1, w1.val[2], v.val[2]);
+        a0 = ECOGEAR_FMAQ(a0, w0.val[3], v.val[3]);
+        a1 = ECOGEAR_FMAQ(a1, w1.val[3], v.val[3]);
     }
     /* lanes: (a0 lo + a0 hi) and (a1 lo + a1 hi), then one pairwise add gives both sums */
     h = vpadd_f32(vadd_f32(vget_low_f32(a0), vget_high_f32(a0)),
@@ -1233,10 +1243,10 @@ static inline float ecogear_rt_dot(const float *row, const float *x, int32_t n, 
     for (i = 0; i < n16; i += 16) {
         const float32x4x4_t v = ecogear_rt_ld4q(&px);
         const float32x4x4_t w = ecogear_rt_ld4q(&p);
-        a = vfmaq_f32(a, w.val[0], v.val[0]);
-        a = vfmaq_f32(a, w.val[1], v.val[1]);
-        a = vfmaq_f32(a, w.val[2], v.val[2]);
-        a = vfmaq_f32(a, w.val[3], v.val[3]);
+        a = ECOGEAR_FMAQ(a, w.val[0], v.val[0]);
+        a = ECOGEAR_FMAQ(a, w.val[1], v.val[1]);
+        a = ECOGEAR_FMAQ(a, w.val[2], v.val[2]);
+        a = ECOGEAR_FMAQ(a, w.val[3], v.val[3]);
     }
     h = vadd_f32(vget_low_f32(a), vget_high_f32(a));
     s = vget_lane_f32(vpadd_f32(h, h), 0);

@@ -14,6 +14,8 @@ import pytest
 
 from ecogear.codegen.targets import CROSS, TARGETS
 
+from .conftest import _need_cross_tools
+
 
 def _run(target: str, exe: Path) -> subprocess.CompletedProcess:
     return subprocess.run(TARGETS[target].command(str(exe)), capture_output=True, text=True,
@@ -173,3 +175,21 @@ def test_a_fault_on_the_m7_board_exits_and_a_hang_is_reported(cortex_m7, tmp_pat
     with pytest.raises(EcogearError, match=r"no exit after 3 s \(hung, killed\)"):
         for _ in _trace(exes["hang"], [], "cortex-m7", timeout=3):
             pass
+
+
+def test_neon_without_vfpv4_builds_and_passes_its_self_test(arm, tmp_path):
+    """A Cortex-A9 (-mfpu=neon, no VFPv4: no vfmaq_f32) once failed to build ('inlining failed
+    in call to vfmaq_f32'); the kernels take VMLA there, and the self-test passes under its
+    qemu."""
+    _need_cross_tools()
+    cc = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno", "-mcpu=cortex-a9",
+          "-mfpu=neon", "-mfloat-abi=hard", "-Wall", "-Wextra", "-Werror",
+          f"-I{arm}", f"-I{arm / 'runtime'}"]
+    exe = tmp_path / "selftest_a9"
+    sources = [str(arm / f"ecogear_{n}.c") for n in ("controller", "weights", "selftest")]
+    r = subprocess.run([*cc, "-static", *sources, "-lm", "-o", str(exe)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run(["qemu-arm", "-cpu", "cortex-a9", str(exe)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0 and " 0 failures" in r.stdout, r.stdout[-2000:]
