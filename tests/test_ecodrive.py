@@ -67,6 +67,30 @@ def test_a_distance_step_is_the_time_step_model(truck4):
     assert st.dt_s == pytest.approx(dt)
 
 
+@pytest.mark.parametrize("preset", ["truck4", "truck12"])
+def test_one_step_is_the_vectorised_step(preset):
+    """The closed loop's scalar path books what the arrays book, over the cases that branch:
+    standstill, braking, the envelope, the speed limit."""
+    cfg = _cfg(preset)
+    m = DistanceModel(Vehicle(cfg), cfg.ecodrive.step_m)
+    rng = np.random.default_rng(0)
+    cases = [(0.0, 0.0, 0.0), (0.0, 2.0, 0.05), (2.0, 0.0, -0.02), (25.0, 25.0, 0.08),
+             (30.0, 40.0, 0.0), (22.0, 18.0, -0.06)]
+    cases += [tuple(x) for x in np.column_stack([rng.uniform(0, 35, 300), rng.uniform(0, 35, 300),
+                                                 rng.uniform(-0.08, 0.08, 300)])]
+    seen = set()
+    for v0, v1, grade in cases:
+        one = m.steps(v0, v1, grade)
+        vec = m.steps(np.array([v0]), np.array([v1]), np.array([grade]))
+        assert np.array_equal(one.feasible, vec.feasible[0]), (v0, v1, grade)
+        assert np.allclose(one.energy_j, vec.energy_j[0], rtol=1e-12, atol=1e-9)
+        assert np.array_equal(one.torque_nm, vec.torque_nm[0])
+        assert float(one.dt_s) == float(vec.dt_s[0])
+        assert float(one.accel_mps2) == float(vec.accel_mps2[0])
+        seen.add((bool(one.feasible.all()), bool(one.feasible.any())))
+    assert seen == {(True, True), (False, True), (False, False)}  # every branch was reached
+
+
 def test_the_route_grid_keeps_the_altitude_and_the_stops():
     cfg = _cfg()
     r = Route("s", np.array([0.0, 1000.0, 1012.0, 3000.0, 3030.0, 5000.0]),

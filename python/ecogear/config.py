@@ -148,6 +148,7 @@ class EcoDriveConfig:
     # point of each road to start with, then rounds that add the states its own closed loop
     # drives into (ecogear.ecodrive.train).
     epochs: int = _pos(default=50)
+    batch_size: int = _pos(default=256)  # 1024 (the gear-only default) trained a third as well
     synthetic_routes: int = _pos(default=16)
     synthetic_length_m: float = _pos(default=30_000.0)
     validation_routes: int = _nonneg(default=3)

@@ -49,6 +49,14 @@ class Mission:
     def length_m(self) -> float:
         return self.num_steps * self.step_m
 
+    def horizons(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Every point's horizon at once: (M, k) grades and limits, as horizon(i, k)."""
+        m = self.num_steps
+        idx = np.arange(m)[:, None] + np.arange(k)[None, :]
+        grade = np.where(idx < m, self.grade[np.minimum(idx, m - 1)], 0.0)
+        limit = self.limit[np.minimum(idx + 1, m)]
+        return grade.astype(F32), limit.astype(F32)
+
     def horizon(self, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:
         """What the ECU is given at point i: the grade of steps i..i+k-1 and the speed limit
         at their end points, float32 (k,). Past the route's end the road is flat and the

@@ -49,11 +49,34 @@ def decision(model: DistanceModel, out: np.ndarray, hi0: float, lo0: float, v0: 
                     float(top[-1] - top[-2]))
 
 
+class FirstStep:
+    """The network's first step in NumPy float32 from its exported layers (the input
+    normalisation folded into layer 1, as model.onnx has them): one decision at a time costs
+    some 20 µs here against a millisecond of PyTorch's per-call overhead, and only the first
+    step's G + 1 output rows are computed, as the C does."""
+
+    def __init__(self, net: GearNet) -> None:
+        from ..nn.export import folded_layers
+
+        layers = folded_layers(net)
+        rows = net.spec.outputs_per_step
+        self.hidden = [(w.T.copy(), b) for w, b in layers[:-1]]
+        w, b = layers[-1]
+        self.out = (w[:rows].T.copy(), b[:rows])
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        h = np.asarray(x, np.float32)
+        for w, b in self.hidden:
+            h = np.tanh(h @ w + b)
+        return h @ self.out[0] + self.out[1]
+
+
 class EcoNetController:
     name = "nn"
 
     def __init__(self, net: GearNet, time_w: float) -> None:
         self.net = net.eval()
+        self.first = FirstStep(net)
         self.time_w = float(time_w)
         self.g = net.spec.num_gears
 
@@ -63,5 +86,4 @@ class EcoNetController:
     def decide(self, obs: Observation) -> Decision:
         x = inputs(obs.grade[None], obs.hi[None], [obs.speed], [obs.set_speed], [self.time_w],
                    [obs.gear], self.g)
-        return asked(first_outputs(self.net, x)[0], float(obs.hi[0]), float(obs.lo[0]),
-                     obs.speed, self.g)
+        return asked(self.first(x)[0], float(obs.hi[0]), float(obs.lo[0]), obs.speed, self.g)

@@ -14,12 +14,14 @@ duration: the same piecewise-linear speed in time, the same mid-step force.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..config import Config
-from ..vehicle import LIMIT_TOL, Vehicle
+from ..motor import SPEED_FLOOR_RAD_S
+from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
 
 BISECTIONS = 24  # a gear's reach to 2^-24 of the comfort range (under 0.2 mm/s)
 
@@ -63,6 +65,8 @@ class DistanceModel:
 
     def steps(self, v0: np.ndarray, v1: np.ndarray, grade: np.ndarray) -> StepCosts:
         """Energy and feasibility of steps from v0 to v1 (broadcast together) in each gear."""
+        if np.ndim(v0) == 0 and np.ndim(v1) == 0 and np.ndim(grade) == 0:
+            return self._one(float(v0), float(v1), float(grade))
         v0, v1, grade = np.broadcast_arrays(np.asarray(v0, dtype=float),
                                             np.asarray(v1, dtype=float),
                                             np.asarray(grade, dtype=float))
@@ -73,6 +77,56 @@ class DistanceModel:
         op = self.vehicle.operating_points(v_mid, np.maximum(v0, v1), force)
         energy = op.power_w * np.where(np.isfinite(dt), dt, 0.0)[..., None]
         return StepCosts(energy, op.feasible, dt, a, op.torque_nm, op.speed_rad_s)
+
+    def _one(self, v0: float, v1: float, grade: float) -> StepCosts:
+        """steps() of one step: the same terms as Vehicle.wheel_force and operating_points
+        (and as the generated C's shield) on the G gears without NumPy's per-call overhead
+        for arrays this small (a closed loop calls it every step); the power polynomial is
+        summed in another order, which moves the energy by rounding only (a test holds the
+        two within 1e-12)."""
+        veh, cv = self.vehicle, self.vehicle.cfg.vehicle
+        k = self._consts
+        a = (v1 * v1 - v0 * v0) / (2.0 * self.step_m)
+        v_mid = 0.5 * (v0 + v1)
+        dt = 2.0 * self.step_m / (v0 + v1) if v0 + v1 > 0 else math.inf
+        root = math.sqrt(1.0 + grade * grade)
+        if v_mid > STANDSTILL_MPS or a > 0:
+            force = (cv.rotating_mass_factor * cv.mass_kg * a
+                     + cv.aero_coeff_kg_per_m * v_mid ** 2
+                     + cv.mass_kg * cv.gravity_mps2 * (grade / root
+                                                       + cv.rolling_resistance * (1.0 / root)))
+        else:
+            force = 0.0
+        tw = force * cv.wheel_radius_m
+        w = v_mid * veh.ratios / cv.wheel_radius_m
+        t_req = tw / k.trac if tw >= 0 else tw * cv.transmission_efficiency / veh.ratios
+        t_max = np.minimum(veh.motor.peak_torque,
+                           veh.motor.peak_power / np.maximum(w, SPEED_FLOOR_RAD_S))
+        speed_ok = max(v0, v1) * veh.ratios / cv.wheel_radius_m <= k.w_limit
+        feasible = speed_ok & (t_req <= t_max * (1 + LIMIT_TOL))
+        torque = np.clip(t_req, -t_max, t_max)
+        t, ws = torque / k.t_scale, w / k.w_scale
+        r = k.rho
+        power = (r[0, 0] + ws * (r[0, 1] + ws * r[0, 2])
+                 + t * (r[1, 0] + ws * (r[1, 1] + ws * r[1, 2])
+                        + t * (r[2, 0] + ws * (r[2, 1] + ws * r[2, 2]))))
+        energy = power * (dt if math.isfinite(dt) else 0.0)
+        return StepCosts(energy, feasible, np.float64(dt), np.float64(a), torque, w)
+
+    @property
+    def _consts(self):
+        c = getattr(self, "_k", None)
+        if c is None:
+            veh, cv = self.vehicle, self.vehicle.cfg.vehicle
+            poly = veh.motor.poly
+
+            class _K:
+                trac = veh.ratios * cv.transmission_efficiency
+                w_limit = veh.motor.max_speed * (1 + LIMIT_TOL)
+                t_scale, w_scale, rho = poly.torque_scale, poly.speed_scale, poly.rho
+
+            c = self._k = _K
+        return c
 
     def comfort_range(self, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The end speeds the driver's comfort limits allow from v0."""

@@ -31,7 +31,7 @@ from ..config import Config
 from ..cycles import KMH
 from ..solvers.ecomap import EcoMapController
 from .mission import Mission, band, has_authority
-from .physics import DistanceModel
+from .physics import DistanceModel, StepCosts
 
 TOL_MPS = 1e-4  # a violation is a speed beyond its bound by more than this
 
@@ -73,6 +73,7 @@ class Shielded:
     gear: int
     clipped: bool  # the speed was moved
     regeared: bool  # the gear was moved
+    costs: StepCosts  # of the step v0 -> speed, every gear (what the plant books)
 
 
 def shield(model: DistanceModel, v0: float, grade: float, hi: float, lo: float,
@@ -86,17 +87,19 @@ def shield(model: DistanceModel, v0: float, grade: float, hi: float, lo: float,
     v1 = min(max(v1, c_lo), c_hi)
     v1 = min(v1, hi)
     g_count = model.num_gears
-    feasible = model.steps(v0, v1, grade).feasible
+    st = model.steps(v0, v1, grade)
+    feasible = st.feasible
     if not feasible.any():  # beyond the vehicle: the strongest gear, as fast as it can
         g, reach = model.max_effort(v0, v1, grade, int(want.gear))
         v1 = float(min(reach, hi))
-        feasible = model.steps(v0, v1, grade).feasible
+        st = model.steps(v0, v1, grade)
+        feasible = st.feasible.copy()
         feasible[g] = True
     gear = int(want.gear)
     if not 0 <= gear < g_count or not feasible[gear]:
         scores = want.scores if want.scores is not None else -np.arange(g_count, dtype=float)
         gear = int(np.argmax(np.where(feasible, scores, -np.inf)))
-    return Shielded(v1, gear, abs(v1 - want.speed) > TOL_MPS, gear != want.gear)
+    return Shielded(v1, gear, abs(v1 - want.speed) > TOL_MPS, gear != want.gear, st)
 
 
 class DriverModel:
@@ -195,11 +198,12 @@ def simulate(mission: Mission, controller: Controller, cfg: Config, model: Dista
     shifts = over = under = clipped = regeared = 0
     engaged = False
     speeds[0] = v
+    grades, limits = mission.horizons(k)  # every point's horizon and band, once
+    his, los = band(limits, mission.set_speed, e, decel)
     for i in range(m):
         if v == 0.0:
             time_s += float(mission.stop_s[i])
-        grade_h, limit_h = mission.horizon(i, k)
-        hi, lo = band(limit_h, mission.set_speed, e, decel)
+        grade_h, limit_h, hi, lo = grades[i], limits[i], his[i], los[i]
         g_step = float(mission.grade[i])
         hi0, lo0 = float(hi[0]), float(lo[0])
         if not has_authority(hi0, e):
@@ -222,7 +226,7 @@ def simulate(mission: Mission, controller: Controller, cfg: Config, model: Dista
             v1, g = out.speed, out.gear
         if v1 > hi0 + TOL_MPS or v1 > float(limit_h[0]) + TOL_MPS:
             over += 1
-        st = model.steps(v, v1, g_step)
+        st = out.costs
         energy += float(st.energy_j[g])
         time_s += float(st.dt_s)
         if g != gear:

@@ -189,8 +189,8 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                 perm = torch.randperm(len(bt), generator=gen)
                 total, count = 0.0, 0
                 # whole batches only (the remainder comes round in another epoch's order)
-                for i in range(0, len(bt) - tc.batch_size + 1, tc.batch_size):
-                    idx = perm[i: i + tc.batch_size]
+                for i in range(0, len(bt) - e.batch_size + 1, e.batch_size):
+                    idx = perm[i: i + e.batch_size]
                     loss = loss_fn(net, model, w, bt, idx, torch.tensor(k),
                                    torch.tensor(w_bin), torch.tensor(shift))
                     opt.zero_grad(set_to_none=True)
