@@ -265,3 +265,23 @@ def test_the_dwell_is_honoured_under_a_measured_preview_and_in_the_fmu(dwell_dp,
                    costs_from(plain))
     assert ref.dwell_overrides == 0
     assert np.array_equal(_master(out / "ecogear.fmu", q), ref.gears)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preview", ["perfect", "decay"])
+def test_the_ecu_task_of_a_dp_with_a_dwell_never_shifts_within_it(preview, tmp_path):
+    """The example task counts how long its gear has been engaged and plans with that count
+    (PREFIX_dp_solve, as the FMU): on its trace a free shift and a 4 s dwell make shifts, none
+    before the dwell has passed (PREFIX_step_meas, which plans as if the gear were free, made
+    one there)."""
+    import re
+
+    cfg = tmp_path / "dwell4.toml"
+    cfg.write_text("[vehicle]\ngear_ratios = [4.2, 2.5, 1.6]\n[problem]\nmin_dwell_s = 4.0\n"
+                   f"shift_cost_j = 0.0\n[preview]\nmodel = \"{preview}\"\n")
+    out = generate_dp(tmp_path / "host", "host", "--config", str(cfg))
+    r = subprocess.run([str(out / "build" / "ecogear_ecu_task")], capture_output=True,
+                       text=True, timeout=60)
+    m = re.search(r"(\d+) shifts \((\d+) within the dwell\)", r.stdout)
+    assert r.returncode == 0 and m, r.stdout + r.stderr
+    assert int(m[1]) >= 3 and int(m[2]) == 0, r.stdout

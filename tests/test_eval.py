@@ -30,8 +30,15 @@ def test_eval_nedc_end_to_end(tmp_path):
     assert ctrls["dp"]["objective_kwh"] <= ctrls["rule"]["objective_kwh"]
     assert ctrls["dp"]["objective_kwh"] <= ctrls["eco-map"]["objective_kwh"]
     assert set(res["eco_map_params"]) == {"hold_s", "deadband", "persist"}
-    assert "saving_vs_eco_map_pct" in ctrls["dp"] and "saving vs eco-map %" in \
-        (tmp_path / "t.md").read_text()
+    assert "saving vs eco-map %" in (tmp_path / "t.md").read_text()
+    eco = ctrls["eco-map"]
+    for name, c in ctrls.items():  # the headline on the objective, the energy beside it
+        if name == "eco-map":
+            continue
+        assert c["saving_vs_eco_map_pct"] == pytest.approx(
+            100 * (1 - c["objective_kwh"] / eco["objective_kwh"]), abs=1e-9), name
+        assert c["energy_saving_vs_eco_map_pct"] == pytest.approx(
+            100 * (1 - c["energy_kwh"] / eco["energy_kwh"]), abs=1e-9), name
     for c in ctrls.values():
         shift_j = c["objective_kwh"] - c["energy_kwh"]
         assert abs(shift_j * 3.6e6 - 1500.0 * c["shifts"]) < 1e-3

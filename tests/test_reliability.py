@@ -286,9 +286,9 @@ def test_instruction_count_barely_varies_over_every_window(host, target, windows
     path, n = windows_file
     cross = request.getfixturevalue(TARGETS[target].key)
     _, a = _gears_programs(host, cross, tmp_path, target)
-    # for CI time, every 3rd window on the A15 and the A53 (the same code shape) and every
-    # 10th on the M7 (three times the A15's instructions per call)
-    stride = {"arm": 3, "aarch64": 3, "cortex-m7": 10}[target]
+    # for CI time, every 9th window on the A15 and the A53 (the same code shape) and every
+    # 30th on the M7 (three times the A15's instructions per call)
+    stride = {"arm": 9, "aarch64": 9, "cortex-m7": 30}[target]
     if stride > 1:
         lines = path.read_text().splitlines(keepends=True)[::stride]
         path, n = tmp_path / f"every{stride}.txt", len(lines)

@@ -112,15 +112,11 @@ def _no_phantom_stops(route, cycle) -> None:
     assert len(far) == 0, f"standstills away from any stop: {len(far)}, at {far[:5]} m"
 
 
-@pytest.mark.parametrize("preset", ["default", "truck4", "truck12"])
-def test_no_standstill_away_from_a_stop_on_any_bundled_route(preset):
+def test_the_car_stands_only_at_stops_on_every_bundled_route():
     """A lower target closer than a step's own travel once had no end speed that met it but
-    standing still: longhaul-traffic stood seven times where it has no stop (every preset)."""
-    from ecogear.config import load_config
-    from ecogear.route import drive
-    from ecogear.vehicle import Vehicle
-
-    cfg = load_config(preset=preset)
+    standing still: longhaul-traffic stood seven times where it has no stop (every preset;
+    the trucks' drives are checked in test_bundled_routes_are_driven_within_the_truck)."""
+    cfg = load_config(preset="default")
     vehicle = Vehicle(cfg)
     for name in ROUTES:
         route = load_route(name)
@@ -211,8 +207,9 @@ def test_eval_drives_a_user_route_and_refuses_a_bad_one(tmp_path):
     the config's driver model; a bad row ends in one line naming the file and line."""
     good = tmp_path / "trip.csv"
     good.write_text("<s>,<v>,<grad>,<stop>\n0,60,0,0\n1500,60,2,0\n3000,0,0,0\n")
+    # (rule rather than eco-map: eco-map's tuning on truck4's training cycles is a minute)
     r = run_cli("ecogear-eval", "--preset", "truck4", "--cycle", str(good), "--controller",
-                "dp", "--controller", "eco-map", "--no-progress",
+                "dp", "--controller", "rule", "--no-progress",
                 "--json", str(tmp_path / "r.json"))
     assert r.returncode == 0, r.stderr
     res = json.loads((tmp_path / "r.json").read_text())["cycles"]["trip"]

@@ -46,10 +46,12 @@ def test_dp_shift_cost_suppresses_hunting():
 
 
 @pytest.mark.slow
-def test_bonmin_finds_dp_optimum_on_every_nedc_window(nedc_problem, costs):
+def test_bonmin_finds_dp_optimum_on_nedc_windows(nedc_problem, costs):
+    """Every 5th NEDC window from both gears (ecogear-eval's Bonmin runs every window in
+    closed loop, test_eval.py: the same objective as dp's)."""
     solver = BonminWindowSolver(8, 2, costs)
     worst = 0.0
-    for t in range(nedc_problem.num_steps):
+    for t in range(0, nedc_problem.num_steps, 5):
         w = nedc_problem.window(t)
         for gear in (0, 1):
             if not w.table.allowed[0].any():

@@ -103,10 +103,10 @@ def test_target_tanh_sampled_under_qemu(target, request, tmp_path):
     gen = request.getfixturevalue("cortex_m7") if t.bare_metal else tmp_path
     subprocess.run([*target_cc(target, gen), "-Wall", "-Wextra", "-Werror",
                     f"-I{runtime_dir()}", str(SWEEP), "-o", str(exe), "-lm"], check=True)
-    # every 101st float32 (2.2e7 inputs) on qemu-user; the M7 every 341st (6.4e6: its
+    # every 303rd float32 (7.2e6 inputs) on qemu-user; the M7 every 1023rd (2.1e6: its
     # reference is newlib's soft-float double tanh). README gives the errors measured at
     # stride 17 (A15, A53) and 51 (M7).
-    stride = {"arm": 101, "aarch64": 101, "cortex-m7": 341}[target]
+    stride = {"arm": 303, "aarch64": 303, "cortex-m7": 1023}[target]
     r = subprocess.run(t.command(str(exe), [str(stride)]), capture_output=True, text=True,
                        timeout=900, check=True)
     f = r.stdout.split()

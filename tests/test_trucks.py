@@ -1,6 +1,8 @@
 """The truck presets, the motor's per-unit loss scaling, the eco-map baseline and the
 training scales that come from the vehicle."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -187,8 +189,18 @@ def test_eco_map_hysteresis_and_debounce(truck):
     calls = [ctrl.decide(w, worst, 1) for _ in range(3)]
     assert calls[:2] == [worst, worst] and calls[2] != worst
     assert w.table.allowed[0, calls[2]]
-    ctrl.decide(w, worst, 1)
-    assert ctrl.decide(problem.true_window(0), worst, 1) == worst  # counting from 1 again
+    # two calls asking for the shift, then the same window as a new run's first (t = 0):
+    # the count starts over, so the gear stays; without the restart the third call shifts
+    new_run = dataclasses.replace(w, t=0)
+
+    def third(ctrl) -> int:
+        ctrl.decide(w, worst, 1), ctrl.decide(w, worst, 1)
+        return ctrl.decide(new_run, worst, 1)
+
+    assert third(EcoMapController(vehicle, table, EcoMapParams(4.0, 0.0, 3), costs)) == worst
+    stuck = EcoMapController(vehicle, table, EcoMapParams(4.0, 0.0, 3), costs)
+    stuck.restart = lambda: None  # what the test must tell apart
+    assert third(stuck) != worst
 
 
 @pytest.mark.slow  # a grid search and closed-loop runs on 12 gears
@@ -213,3 +225,31 @@ def test_eco_map_tuning_beats_the_grid_points_it_passed_over(truck):
         assert total(best) <= total(other)
     dp = sum(simulate(pr, DPController(costs), costs).objective_j for pr in problems)
     assert dp <= total(best)
+
+
+def test_training_data_stays_within_the_vehicle():
+    """truck4's training windows: none with a step no gear can drive (the x1.15 copy of the
+    EPA 65 mph cruise is above the limiter everywhere, the synthetic trace's +-6 % grades
+    beyond the motor in places); every other window kept; what was dropped is counted."""
+    from ecogear.nn.data import training_problems, training_windows, within_vehicle
+
+    cfg = load_config(preset="truck4")
+    vehicle, tc = Vehicle(cfg), cfg.training
+    problems = training_problems(vehicle, [cfg.cycle_path(c) for c in tc.cycles],
+                                 cfg.problem.horizon, cfg.problem.dt_s, tc.augment,
+                                 tc.use_grade, tc.seed)
+    ws, dropped = training_windows(problems, vehicle.num_gears)
+    by = {d.cycle: d for d in dropped}
+    assert by["epa65x1.15"].windows == by["epa65x1.15"].of_windows == 691
+    assert by["synthetic"].steps > 0
+    kept = 0
+    for p in problems:
+        drivable = p.table.feasible.any(axis=1)
+        ok = within_vehicle(p)
+        for t in np.flatnonzero(ok)[::97]:  # a kept window: every step drivable
+            assert drivable[t: t + p.horizon].all()
+        for t in np.flatnonzero(~ok):  # a dropped one: some step is not
+            assert not drivable[t: t + p.horizon].all()
+        assert (p.cycle.name in by) == (not ok.all())
+        kept += int(ok.sum())
+    assert len(ws) == kept * vehicle.num_gears

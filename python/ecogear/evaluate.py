@@ -117,6 +117,9 @@ def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs,
             e["differs_from_dp"] = float(np.mean(r.gears != by["dp"].gears))
         for base in BASELINES:
             if base in by and r.controller != base:
-                e[f"saving_vs_{base.replace('-', '_')}_pct"] = -pct_above(r.energy_j,
-                                                                          by[base].energy_j)
+                # the headline on what every controller optimises (energy + shift costs),
+                # the energy alone beside it
+                key = base.replace('-', '_')
+                e[f"saving_vs_{key}_pct"] = -pct_above(r.objective_j, by[base].objective_j)
+                e[f"energy_saving_vs_{key}_pct"] = -pct_above(r.energy_j, by[base].energy_j)
     return entry

@@ -31,21 +31,24 @@ def cycle_rows(cycle: dict[str, Any]) -> list[list[str]]:
         saving = rel(name, r, "rule", "saving_vs_rule_pct", "+.2f")
         saving_t = rel(name, r, "rule-tuned", "saving_vs_rule_tuned_pct", "+.2f")
         saving_e = rel(name, r, "eco-map", "saving_vs_eco_map_pct", "+.2f")
+        energy_e = rel(name, r, "eco-map", "energy_saving_vs_eco_map_pct", "+.2f")
         differs = f"{100 * r['differs_from_dp']:.1f}" if "differs_from_dp" in r else "-"
         rows.append([
-            name, f"{r['energy_kwh']:.4f}", f"{r['objective_kwh']:.4f}", vs_dp, saving_e, saving,
-            saving_t, differs,
+            name, f"{r['energy_kwh']:.4f}", f"{r['objective_kwh']:.4f}", vs_dp, saving_e,
+            energy_e, saving, saving_t, differs,
             str(r["shifts"]), str(r["infeasible_steps"]), str(r["dwell_overrides"]),
             f"{r['solve_ms']['mean']:.3f}", f"{r['solve_ms']['max']:.3f}",
         ])
     rows.append(["full-cycle optimum", "-", f"{cycle['full_cycle_optimum_kwh']:.4f}",
                  f"{100 * (cycle['full_cycle_optimum_kwh'] - dp) / abs(dp):+.3f}" if dp else "-",
-                 "-", "-", "-", "-", "-", "-", "-", "-", "-"])
+                 "-", "-", "-", "-", "-", "-", "-", "-", "-", "-"])
     return rows
 
 
+# "vs dp" and the savings are on the objective (energy + shift costs), what every controller
+# optimises; the energy saving against eco-map beside it
 HEADER = ["method", "energy kWh", "objective kWh", "vs dp %", "saving vs eco-map %",
-          "saving vs rule %",
+          "energy saving vs eco-map %", "saving vs rule %",
           "saving vs rule-tuned %", "steps != dp %", "shifts", "infeasible", "dwell overrides",
           "solve mean ms",
           "solve worst ms"]

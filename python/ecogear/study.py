@@ -55,7 +55,10 @@ def preview_study(cfg: Config, models: Mapping[str, str], cycles: Sequence[str],
             for k, v in trained["cycles"][name]["controllers"].items():
                 # savings against the schedules of the other run
                 for sched in SCHEDULES:
-                    v[f"saving_vs_{sched.replace('-', '_')}_pct"] = -pct_above(
+                    key = sched.replace('-', '_')
+                    v[f"saving_vs_{key}_pct"] = -pct_above(v["objective_kwh"],
+                                                           ctrls[sched]["objective_kwh"])
+                    v[f"energy_saving_vs_{key}_pct"] = -pct_above(
                         v["energy_kwh"], ctrls[sched]["energy_kwh"])
                 ctrls[k] = v
         out[preview] = {"preview": base["preview"], "cycles": base["cycles"]}
@@ -69,7 +72,8 @@ def _cell(v: float | None, fmt: str) -> str:
 
 def format_study(study: dict[str, Any]) -> str:
     """Markdown: one row per preview and controller, the gap to perfect-preview DP and the
-    energy saving against eco-map on each cycle, and the shift counts."""
+    saving against eco-map (objective: energy + shift costs) on each cycle, and the shift
+    counts."""
     previews = study["previews"]
     cycles = list(next(iter(previews.values()))["cycles"])
     head = (["preview", "controller"] + [f"{c} gap %" for c in cycles]

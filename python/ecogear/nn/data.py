@@ -46,6 +46,30 @@ def problem_windows(problem: CycleProblem, num_gears: int) -> WindowSet:
     return WindowSet(*reps, gear)
 
 
+def within_vehicle(problem: CycleProblem) -> np.ndarray:
+    """Per window (start step): whether some gear can drive every step of it. A trace
+    beyond the vehicle (a speed-scaled copy above the limiter, a grade too steep for the
+    speed) teaches the network nothing it will meet: solvers fall back to the least-bad gear
+    there, a choice the MPC cost cannot rank."""
+    ok = problem.table.feasible.any(axis=1)
+    return sliding_window_view(ok, problem.horizon)[: problem.num_steps].all(axis=1)
+
+
+@dataclass(frozen=True)
+class Dropped:
+    """What training left out of one cycle: its windows and steps beyond the vehicle."""
+
+    cycle: str
+    windows: int
+    of_windows: int
+    steps: int  # steps no gear can drive
+
+
+def take(ws: WindowSet, keep: np.ndarray) -> WindowSet:
+    return WindowSet(*(getattr(ws, f)[keep] for f in
+                       ("speed", "accel", "grade", "energy", "allowed", "gear")))
+
+
 def concat(sets: Sequence[WindowSet]) -> WindowSet:
     return WindowSet(*(np.concatenate([getattr(s, f) for s in sets])
                        for f in ("speed", "accel", "grade", "energy", "allowed", "gear")))
@@ -99,5 +123,14 @@ def training_problems(vehicle: Vehicle, cycles: Sequence[str], horizon: int, dt:
     return [CycleProblem(c, vehicle, horizon, preview) for c in all_cycles]
 
 
-def training_windows(problems: Sequence[CycleProblem], num_gears: int) -> WindowSet:
-    return concat([problem_windows(p, num_gears) for p in problems])
+def training_windows(problems: Sequence[CycleProblem],
+                     num_gears: int) -> tuple[WindowSet, list[Dropped]]:
+    """Every window of the problems within the vehicle, and per cycle what was dropped."""
+    sets, dropped = [], []
+    for p in problems:
+        ok = within_vehicle(p)
+        sets.append(take(problem_windows(p, num_gears), np.repeat(ok, num_gears)))
+        bad = int((~p.table.feasible.any(axis=1)[: p.num_steps]).sum())
+        if bad or not ok.all():
+            dropped.append(Dropped(p.cycle.name, int((~ok).sum()), len(ok), bad))
+    return concat(sets), dropped

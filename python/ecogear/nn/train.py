@@ -190,6 +190,7 @@ class _Setup:
     opt: torch.optim.Optimizer
     shift: float
     scales: dict
+    dropped: list  # per cycle, the windows beyond the vehicle left out (nn.data.Dropped)
     val: CycleProblem
     dp_obj: float
     gen: torch.Generator
@@ -213,7 +214,7 @@ def _setup(cfg: Config) -> _Setup:
     problems = [p for r in range(reps) for p in training_problems(
         vehicle, cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment, tc.use_grade,
         tc.seed, dataclasses.replace(preview, realisation=preview.realisation + r))]
-    ws = training_windows(problems, vehicle.num_gears)
+    ws, dropped = training_windows(problems, vehicle.num_gears)
     scales = cost_scales(cfg, ws)
     x, c, g0 = _tensors(ws, spec, scales)
     net = GearNet(spec)
@@ -231,7 +232,8 @@ def _setup(cfg: Config) -> _Setup:
         vehicle=vehicle, costs=costs, spec=spec, preview=preview, reps=reps,
         problems=problems, x=x, c=c, g0=g0, net=net,
         opt=torch.optim.Adam(net.parameters(), lr=tc.learning_rate),
-        shift=costs.shift_cost_j / scales["cost_scale_j"], scales=scales, val=val,
+        shift=costs.shift_cost_j / scales["cost_scale_j"], scales=scales, dropped=dropped,
+        val=val,
         dp_obj=simulate(val_true, DPController(costs), costs).objective_j,
         gen=torch.Generator().manual_seed(tc.seed), window_epochs=window_epochs,
         all_epochs=window_epochs + tc.rollout_epochs,
@@ -247,6 +249,8 @@ def _metrics(cfg: Config, s: _Setup, history: list[float], best: dict, gap: floa
         "rollout_epochs": tc.rollout_epochs,
         "preview_realisations": s.reps,
         "windows": len(s.x),
+        # windows beyond the vehicle (some step no gear can drive), left out, per cycle
+        "dropped_windows": [dataclasses.asdict(d) for d in s.dropped],
         # the loss's per-step cost scale and cap, and how they were chosen
         "cost_scales": s.scales,
         "final_loss": history[-1],

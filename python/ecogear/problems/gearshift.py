@@ -35,8 +35,10 @@ def _render(*args: Any, **kw: Any) -> tuple[dict[str, str], dict]:
 
 
 def _summary(m: dict) -> str:
-    return (f"trained {m['epochs'] + m['rollout_epochs']} epochs on {m['windows']} windows "
-            f"for the {m['preview']['model']} preview in {m['seconds']:.1f} s; shift margin "
+    out = sum(d["windows"] for d in m.get("dropped_windows", ()))
+    left = f" ({out} beyond the vehicle left out)" if out else ""
+    return (f"trained {m['epochs'] + m['rollout_epochs']} epochs on {m['windows']} windows"
+            f"{left} for the {m['preview']['model']} preview in {m['seconds']:.1f} s; shift margin "
             f"{m['shift_margin']:g}; closed-loop gap to perfect-preview dp on "
             f"{m['validation_cycle']}: {m['validation_gap_pct']:.4f} %")
 
