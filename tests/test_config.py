@@ -1,3 +1,5 @@
+import dataclasses
+
 import pytest
 
 from ecogear.config import load_config
@@ -20,6 +22,23 @@ def test_paper_preset_switches_off_extensions():
     assert cfg.problem.shift_cost_j == 0.0 and cfg.problem.min_dwell_s == 0.0
     assert cfg.training.cycles == ("nedc",)
     assert load_config().problem.shift_cost_j > 0
+
+
+def test_the_paper_presets_loss_scale_is_pinned():
+    """Derived from the shift cost (0 there) the paper's loss scale would be 200 J and its cap
+    1 kJ; it trains at the 1 kJ and 5 kJ it had before the scale was derived."""
+    from ecogear.nn.data import training_problems, training_windows
+    from ecogear.nn.train import cost_scales
+    from ecogear.vehicle import Vehicle
+
+    cfg = load_config(preset="paper")
+    vehicle = Vehicle(cfg)
+    ws, _ = training_windows(training_problems(vehicle, ["nedc"], 8, 1.0, False, False, 0), 2)
+    s = cost_scales(cfg, ws)
+    assert (s["cost_scale_j"], s["cost_cap_j"]) == (1000.0, 5000.0)
+    derived = cost_scales(dataclasses.replace(cfg, training=dataclasses.replace(
+        cfg.training, cost_scale_j=0.0, cost_cap_j=0.0)), ws)
+    assert (derived["cost_scale_j"], derived["cost_cap_j"]) == (200.0, 1000.0)
 
 
 def test_file_overrides_preset(tmp_path):

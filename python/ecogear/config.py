@@ -360,8 +360,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # As in the paper: no shift cost, no dwell, trained on NEDC only.
     "paper": {
         "problem": {"shift_cost_j": 0.0, "min_dwell_s": 0.0},
+        # the loss's scale and cap pinned where they were before they were derived from the
+        # shift cost (0 here: derived, 200 J and 1 kJ), so the paper's figure stays trained
+        # as it was
         "training": {"cycles": ["nedc"], "validation_cycle": "nedc", "augment": False,
-                     "w_binary": 0.05},
+                     "w_binary": 0.05, "cost_scale_j": 1000.0, "cost_cap_j": 5000.0},
     },
     # Mercedes-Benz eActros 600 class: two motors on an e-axle with a 4-speed gearbox,
     # 600 kW peak.
