@@ -4,6 +4,7 @@ the guard's limits run-time parameters in PREFIX_calibration (section .ecogear_c
 describes both in an A2L read back by a2ltool and pya2ldb and checked against the ELF."""
 
 import ctypes
+import json
 import os
 import re
 import struct
@@ -246,6 +247,42 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
     if controller == "dp":  # the dwell's upper limit: the dwell states generated
         assert re.search(r"CHARACTERISTIC ecogear_calibration.dwell_steps .*?SLONG 0 CM_STEPS "
                          r"0 3\n", a2l.read_text(), re.S)
+    # the guard's upper limits: the values generated (the vehicle's top speed, the config's
+    # acceleration and grade limits), not fixed numbers a guard could be widened to
+    stamp = json.loads((out / ".ecogear-codegen.json").read_text())
+    cfg = load_config(str(dwell_config)) if controller == "dp" else load_config()
+    want = {"top_speed_mps": float(np.float32(Vehicle(cfg).top_speed_mps)),
+            "max_accel_mps2": cfg.codegen.max_accel_mps2}
+    for name, value in want.items():
+        hi = stamp["cal_upper"][name]
+        assert hi == pytest.approx(value, rel=1e-6), name
+        m = re.search(rf"CHARACTERISTIC ecogear_calibration.{name} .*?FLOAT32_IEEE 0 \S+ "
+                      r"(\S+) (\S+)\n", a2l.read_text(), re.S)
+        assert m and float(m[1]) == 0 and float(m[2]) == pytest.approx(hi, rel=1e-9), name
+
+
+@pytest.mark.slow
+def test_the_predictor_guards_with_the_calibrated_limits(tmp_path):
+    """A DP for the decay preview with --calibration: a top speed of 20 m/s written into the
+    image holds a measured speed of 25 m/s in PREFIX_predict (it once read the generated
+    limit there and predicted on)."""
+    cfg = tmp_path / "decay.toml"
+    cfg.write_text('[preview]\nmodel = "decay"\n')
+    out = tmp_path / "host"
+    r = run_cli("ecogear-codegen", "--controller", "dp", "--config", str(cfg), "--target",
+                "host", "--out", str(out), "--build", "--calibration",
+                env={**os.environ, "CFLAGS": "-g"})  # the DWARF the patch finds the field by
+    assert r.returncode == 0, r.stderr
+    so = out / "build" / "libecogear_controller.so"
+    speed, accel = (ctypes.c_float * 8)(), (ctypes.c_float * 8)()
+
+    def predict(lib: Path, v: float) -> int:
+        return ctypes.CDLL(str(lib)).ecogear_predict(ctypes.c_float(v), ctypes.c_float(0.0),
+                                                     speed, accel)
+
+    low = _patched(so, tmp_path / "libecogear_controller.so", "top_speed_mps", 20.0)
+    assert predict(so, 25.0) == 0 and predict(low, 19.0) == 0  # OK
+    assert predict(low, 25.0) == 1  # HELD
 
 
 def test_a2l_refusals(trained_model, tmp_path):

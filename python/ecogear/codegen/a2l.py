@@ -167,7 +167,8 @@ def _compu_methods() -> list[str]:
 
 
 def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], version: str,
-             little_endian: bool, controller: str = "nn", dwell_max: int = 1) -> str:
+             little_endian: bool, controller: str, upper: dict[str, float]) -> str:
+    """upper: each calibration field's upper limit (the generator's cal_upper)."""
     parts = [HEADER.format(prefix=prefix, elf=elf.name, version=version,
                            byte_order="MSB_LAST" if little_endian else "MSB_FIRST"),
              *_compu_methods()]
@@ -178,7 +179,7 @@ def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], versio
     specs = {c.name: c for c in CAL_FIELDS[controller]}
     for f in cal:
         c = specs[f.name]
-        desc, cm, lo, hi = c.desc, c.compu, c.lower, dwell_max if c.upper is None else c.upper
+        desc, cm, lo, hi = c.desc, c.compu, c.lower, upper[f.name]
         kind = "VAL_BLK" if f.count > 1 else "VALUE"
         name = f"{prefix}_calibration.{f.name}"
         parts.append(f"    /begin CHARACTERISTIC {name} \"{desc}\"\n"
@@ -214,5 +215,5 @@ def write_a2l(out: Path, prefix: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(a2l_text(prefix, elf, structs[MEAS_SYMBOL], structs.get(cal_symbol, []),
                                 __version__, little, stamp["controller"],
-                                stamp.get("dwell_max", 1)), encoding="utf-8")
+                                stamp.get("cal_upper", {})), encoding="utf-8")
     return path

@@ -14,23 +14,26 @@ class CalField:
     desc: str
     compu: str  # the A2L COMPU_METHOD
     lower: float
-    upper: float | None  # None: the dwell states generated (the stamp's dwell_max)
+    # a number; DWELL: the dwell states generated; GENERATED: the value generated (a guard
+    # may be narrowed, never widened beyond what the model and its physics were made for)
+    upper: float | str
     key: str  # the template context's entry with the initial value
 
 
+DWELL, GENERATED = "dwell", "generated"
 GUARD = [CalField("top_speed_mps", "float", "the input guard: speeds within [0, this]",
-                  "CM_MPS", 0, 150, "top_speed"),
+                  "CM_MPS", 0, GENERATED, "top_speed"),
          CalField("max_accel_mps2", "float", "the input guard: |acceleration| at most",
-                  "CM_MPS2", 0, 50, "max_accel"),
+                  "CM_MPS2", 0, GENERATED, "max_accel"),
          CalField("max_grade", "float", "the input guard: |grade| at most (rise over run)",
-                  "CM_GRADE", 0, 1, "max_grade")]
+                  "CM_GRADE", 0, GENERATED, "max_grade")]
 CAL_FIELDS = {
     "nn": [CalField("shift_margin", "float", "added to the logit of the current gear before "
                     "the argmax", "CM_LOGIT", -100, 100, "margin_lit"), *GUARD],
     "dp": [CalField("shift_cost_j", "float", "the DP's cost of one shift, J", "CM_J", 0, 1e7,
                     "shift_cost"),
            CalField("dwell_steps", "int32_t", "the DP's minimum dwell, steps (0 or 1: none; at "
-                    "most the dwell generated)", "CM_STEPS", 0, None, "dwell"), *GUARD],
+                    "most the dwell generated)", "CM_STEPS", 0, DWELL, "dwell"), *GUARD],
 }
 
 
@@ -38,6 +41,19 @@ def _number(lit: str) -> str:
     """A C literal of the context ("12.5f", "0.5", 3) as a plain number."""
     s = str(lit).rstrip("f")
     return s if "." not in s and "e" not in s else repr(float(s))
+
+
+def cal_upper(ctx: dict) -> dict[str, float]:
+    """Each calibration field's upper limit for the A2L (the generator's stamp keeps them)."""
+    out = {}
+    for f in CAL_FIELDS[ctx["controller"]]:
+        if f.upper == DWELL:
+            out[f.name] = float(ctx["D"])
+        elif f.upper == GENERATED:
+            out[f.name] = float(_number(ctx[f.key]))
+        else:
+            out[f.name] = float(f.upper)
+    return out
 
 
 def cal_context(ctx: dict) -> dict:

@@ -14,6 +14,7 @@ from ..preview import preview_from
 from ..problem import Costs, costs_from
 from ..solvers.dp import solve_dp
 from ..vehicle import Vehicle
+from .calibration import cal_upper
 from .context import (
     GOLDEN_WINDOWS,
     bench_context,
@@ -113,6 +114,6 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     stamp = {"prefix": p, "controller": "dp",
              "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
              "weights_sha256": ctx["weights_hash"]}
-    if calibration:  # the dwell is calibratable up to the dwell states generated
-        stamp |= {"calibration": True, "dwell_max": ctx["D"]}
+    if calibration:  # the A2L's limits: the dwell up to the dwell states generated
+        stamp |= {"calibration": True, "cal_upper": cal_upper(ctx)}
     return render_files(ctx, formats), stamp

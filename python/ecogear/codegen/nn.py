@@ -20,6 +20,7 @@ from ..nn.features import window_features
 from ..nn.manifest import load_onnx, weights_digest
 from ..nn.spec import NetSpec
 from ..vehicle import Vehicle
+from .calibration import cal_upper
 from .context import (
     GOLDEN_WINDOWS,
     bench_context,
@@ -198,8 +199,8 @@ def render(model_dir: Path, prefix: str | None, command: str,
     stamp = {"prefix": p, "controller": "nn",
              "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
              "weights_sha256": ctx["weights_hash"]}
-    if calibration:
-        stamp["calibration"] = True
+    if calibration:  # the A2L's limits: the guard may be narrowed up to what was generated
+        stamp |= {"calibration": True, "cal_upper": cal_upper(ctx)}
     return render_files(ctx, formats), stamp
 
 
