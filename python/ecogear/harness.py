@@ -13,7 +13,7 @@ from .errors import EcogearError
 from .preview import Preview
 from .problem import Window
 
-STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", -1: "ERR_ARG"}
+STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", -1: "ERR_ARG", -2: "ERR_INTEGRITY"}
 HELD = 1
 
 

@@ -25,6 +25,7 @@ from ..motor import SPEED_FLOOR_RAD_S
 from ..solvers.ecomap import EcoMapParams, EcoMapTable
 from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
 from .context import c_string, dlit, lit
+from .integrity import integrity_context
 from .nn import TOL_MARGIN, layers_context, load_network
 from .output import inputs_digest
 from .templates import render_files
@@ -199,6 +200,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "has_b_first": False,
     }
     ctx.update(layers_context(ir, layout, f"{model_dir}/model.onnx", rows=g + 1))
+    ctx.update(integrity_context(ctx))  # the weights file's CRC (the check: not here yet)
     ctx["cases"] = _golden(model, s, ctx, time_w)
     ctx.update(_bench(s))
     ctx.update(_ecu(s))

@@ -32,6 +32,7 @@ from .context import (
     physics_context,
     with_prefix,
 )
+from .integrity import integrity_context
 from .ir import Dense, GraphIR, blocked, pad, padded, read_graph
 from .output import inputs_digest
 from .templates import render_files
@@ -114,6 +115,7 @@ def _context(ir: GraphIR, manifest: dict, cfg: Config, vehicle: Vehicle, model_d
                          for cur in range(g)],
         "tol_margin": format(TOL_MARGIN, "g"),
     })
+    ctx.update(integrity_context(ctx))
     return ctx
 
 

@@ -7,6 +7,7 @@ is not allowed at a step, the shift is permitted.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ..problem import Costs
@@ -23,33 +24,50 @@ def solve_dp(
 
     energy, allowed: (N, G). held_steps: how long the current gear has been engaged
     (None = long enough to shift freely)."""
-    n, g_count = energy.shape
     d = max(costs.dwell_steps, 1)
     s0 = d if held_steps is None else min(max(held_steps, 1), d)
-    cost = np.where(allowed, energy, np.inf)
+    allowed = np.ascontiguousarray(allowed, dtype=np.bool_)
+    cost = np.where(allowed, np.asarray(energy, dtype=np.float64), np.inf)
+    return _solve(cost, allowed, int(current_gear), float(costs.shift_cost_j), d, s0)
+
+
+# In numba: a closed loop calls this every step (12 gears: 3 ms a window in NumPy, where the
+# arrays are too small for its vector calls to pay). The arithmetic is NumPy's: the same
+# additions in the same order (energy + cost-to-go, then + shift cost or + 0.0), the same
+# first-minimum argmin (a NaN counts as the least), so the plans and objectives are the
+# bits the NumPy version gave.
+@numba.njit(cache=True)
+def _solve(cost: np.ndarray, allowed: np.ndarray, current_gear: int, shift_j: float, d: int,
+           s0: int) -> tuple[np.ndarray, float]:
+    n, g_count = cost.shape
     # value[g, s]: cost-to-go from step k with gear g engaged for s steps (index s-1).
     value = np.zeros((g_count, d))
+    new = np.empty((g_count, d))
     choice = np.zeros((n, g_count, d), dtype=np.int64)
-    gears = np.arange(g_count)
+    c = np.empty(g_count)
     for k in range(n - 1, -1, -1):
-        new = np.full((g_count, d), np.inf)
         for gp in range(g_count):
             for s in range(1, d + 1):
                 may_shift = s >= d or not allowed[k, gp]
-                nxt_s = np.where(gears == gp, min(s + 1, d), 1)
-                c = cost[k] + value[gears, nxt_s - 1]
-                c = c + np.where(gears == gp, 0.0, costs.shift_cost_j)
-                if not may_shift:
-                    c = np.where(gears == gp, c, np.inf)
-                best = int(np.argmin(c))
+                for g in range(g_count):
+                    if g == gp:
+                        c[g] = (cost[k, g] + value[g, min(s + 1, d) - 1]) + 0.0
+                    elif may_shift:
+                        c[g] = (cost[k, g] + value[g, 0]) + shift_j
+                    else:
+                        c[g] = np.inf
+                best = 0
+                for g in range(1, g_count):
+                    if c[g] < c[best] or (np.isnan(c[g]) and not np.isnan(c[best])):
+                        best = g
                 choice[k, gp, s - 1] = best
                 new[gp, s - 1] = c[best]
-        value = new
+        value, new = new, value
     seq = np.empty(n, dtype=np.int64)
     gp, s = current_gear, s0
     for k in range(n):
-        g = int(choice[k, gp, s - 1])
+        g = choice[k, gp, s - 1]
         seq[k] = g
         s = min(s + 1, d) if g == gp else 1
         gp = g
-    return seq, float(value[current_gear, s0 - 1])
+    return seq, value[current_gear, s0 - 1]
