@@ -170,3 +170,21 @@ def test_a_trained_truck_in_closed_loop_through_the_cli(truck12_model, truck12_g
     assert res["c"]["energy_kwh"] == pytest.approx(res["nn"]["energy_kwh"], rel=1e-12)
     assert res["dp"]["objective_kwh"] <= res["eco-map"]["objective_kwh"]
     assert "saving_vs_eco_map_pct" in res["nn"]
+    # the C's gear at every step is the network's, on the ARB transient (it shifts there;
+    # on the EPA cruise a truck holds one or two gears, which counts could not tell apart)
+    from ecogear.config import load_config
+    from ecogear.cycles import load_cycle
+    from ecogear.harness import CController
+    from ecogear.nn.artifacts import load_model
+    from ecogear.nn.controller import NNController
+    from ecogear.problem import CycleProblem, costs_from
+    from ecogear.sim import simulate
+    from ecogear.vehicle import Vehicle
+
+    cfg = load_config(preset="truck12")
+    vehicle, costs = Vehicle(cfg), costs_from(cfg)
+    net, manifest = load_model(truck12_model)
+    p = CycleProblem(load_cycle("arb-transient", 1.0, vehicle), vehicle, cfg.problem.horizon)
+    py = simulate(p, NNController(net, manifest["controller"]["shift_margin"]), costs)
+    c = simulate(p, CController(lib), costs)
+    assert py.shifts > 5 and np.array_equal(c.gears, py.gears)

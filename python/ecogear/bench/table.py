@@ -12,7 +12,7 @@ ROWS = [
     ("onnxruntime", "ONNX Runtime, batch 1, 1 thread", None),
     ("pytorch", "PyTorch eager, batch 1, no grad", None),
     ("dp_c", "MPC window by DP in C (exact optimum)", None),
-    ("dp_python", "MPC window by DP (NumPy)", None),
+    ("dp_python", "MPC window by DP (Python: NumPy table, numba DP)", None),
     ("bonmin", "MPC window by CasADi + Bonmin", "bonmin_desktop_ms"),
 ]
 
