@@ -131,6 +131,7 @@ def _patched(lib: Path, out: Path, field: str, value: float, symbol: str = "ecog
         assert sec.name == ".ecogear_cal", sec.name
         off = sec["sh_offset"] + addr - sec["sh_addr"]
     data[off:off + 4] = struct.pack(fmt, value)
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(data)
     return out
 
@@ -179,6 +180,44 @@ def test_calibrated_guard_limit_holds_what_it_should(cal_host, tmp_path):
     assert CLib(so).step(np.full(8, 20.5, np.float32), zero, 1)[0] != 1
 
 
+@pytest.mark.slow  # cal_host trains through the session's model
+def test_the_calibration_page_is_under_its_own_crc(cal_host, tmp_path):
+    """A parameter changed in the image fails PREFIX_integrity() until the page's CRC-32 is
+    rewritten as a calibration tool does (zlib's over the page's bytes); then the check
+    passes and the routine decides with the new value."""
+    import zlib
+
+    from ecogear.codegen.a2l import struct_fields
+    from ecogear.harness import CLib
+
+    so = cal_host / "build" / "libecogear_controller.so"
+    assert ctypes.CDLL(str(so)).ecogear_integrity() == 0
+    changed = _patched(so, tmp_path / "a" / so.name, "top_speed_mps", 20.0)
+    assert ctypes.CDLL(str(changed)).ecogear_integrity() == -2  # ERR_INTEGRITY
+    fields = struct_fields(changed, "ecogear_calibration")
+    lo, hi = fields[0].address, fields[-1].address + 4
+    data = changed.read_bytes()
+    (check,) = struct_fields(changed, "ecogear_calibration_check")
+    top = next(f for f in fields if f.name == "top_speed_mps")
+    page = data[_file_offset(changed, lo):_file_offset(changed, lo) + (hi - lo)]
+    assert struct.unpack_from("<f", page, top.address - lo)[0] == 20.0
+    fixed = _patched(changed, tmp_path / "b" / so.name, "crc32", zlib.crc32(page),
+                     "ecogear_calibration_check", "<I")
+    lib = ctypes.CDLL(str(fixed))
+    assert lib.ecogear_integrity() == 0
+    assert CLib(fixed).step(np.full(8, 20.5, np.float32), np.zeros(8, np.float32), 1) == (1, 1)
+    assert check.datatype == "ULONG"
+
+
+def _file_offset(lib: Path, addr: int) -> int:
+    from elftools.elf.elffile import ELFFile
+
+    with open(lib, "rb") as fh:
+        sec = next(s for s in ELFFile(fh).iter_sections()
+                   if s["sh_addr"] <= addr < s["sh_addr"] + s["sh_size"])
+        return sec["sh_offset"] + addr - sec["sh_addr"]
+
+
 def _addresses(text: str) -> dict[str, int]:
     return {m.group(1): int(m.group(2), 16) for m in re.finditer(
         r"/begin (?:MEASUREMENT|CHARACTERISTIC) (\S+) .*?(?:ECU_ADDRESS|VALUE) 0x([0-9A-F]+)",
@@ -220,7 +259,8 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
     r = subprocess.run([str(A2LTOOL), "--check", str(upd)], capture_output=True, text=True)
     assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr
     ours = _addresses(a2l.read_text())
-    assert _addresses(upd.read_text()) == ours and len(ours) == 5 + cal_size // 4
+    # the measurement's 5, the page's fields and its CRC word
+    assert _addresses(upd.read_text()) == ours and len(ours) == 5 + cal_size // 4 + 1
     # pya2ldb: every name, address, type and size, against the ELF
     import pya2l
     from pya2l import model
@@ -229,6 +269,8 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
     fields = {f"{MEAS_SYMBOL}.{f.name}": f for f in struct_fields(elf, MEAS_SYMBOL)}
     fields |= {f"ecogear_calibration.{f.name}": f
                for f in struct_fields(elf, "ecogear_calibration")}
+    fields |= {f"ecogear_calibration_check.{f.name}": f
+               for f in struct_fields(elf, "ecogear_calibration_check")}
     seen = {}
     for m in db.query(model.Measurement).all():
         seen[m.name] = (m.ecu_address.address, m.datatype,

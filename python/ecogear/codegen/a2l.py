@@ -45,7 +45,8 @@ IDENTICAL = {"CM_GEAR": ("gear, 0-based", "%4.0", ""), "CM_MASK": ("bit mask", "
              "CM_LOGIT": ("logit", "%10.5", ""), "CM_MPS": ("speed", "%8.3", "m/s"),
              "CM_MPS2": ("acceleration", "%8.3", "m/s^2"),
              "CM_GRADE": ("grade, rise over run", "%8.4", ""),
-             "CM_J": ("energy", "%12.1", "J"), "CM_STEPS": ("steps", "%4.0", "")}
+             "CM_J": ("energy", "%12.1", "J"), "CM_STEPS": ("steps", "%4.0", ""),
+             "CM_RAW": ("raw value", "%10.0", "")}
 
 HEADER = """ASAP2_VERSION 1 71
 /begin PROJECT {prefix} "ecogear gearshift controller"
@@ -167,12 +168,14 @@ def _compu_methods() -> list[str]:
 
 
 def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], version: str,
-             little_endian: bool, controller: str, upper: dict[str, float]) -> str:
-    """upper: each calibration field's upper limit (the generator's cal_upper)."""
+             little_endian: bool, controller: str, upper: dict[str, float],
+             check: list[Field] = ()) -> str:
+    """upper: each calibration field's upper limit (the generator's cal_upper); check: the
+    calibration page's CRC word (PREFIX_calibration_check)."""
     parts = [HEADER.format(prefix=prefix, elf=elf.name, version=version,
                            byte_order="MSB_LAST" if little_endian else "MSB_FIRST"),
              *_compu_methods()]
-    layouts = sorted({f.datatype for f in cal})
+    layouts = sorted({f.datatype for f in [*cal, *check]})
     for dt in layouts:
         parts.append(f"    /begin RECORD_LAYOUT RL_{dt}\n"
                      f"      FNC_VALUES 1 {dt} ROW_DIR DIRECT\n    /end RECORD_LAYOUT\n")
@@ -186,6 +189,12 @@ def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], versio
                      f"      {kind} 0x{f.address:X} RL_{f.datatype} 0 {cm} {_num(lo)} {_num(hi)}"
                      f"{_dims(f.count)}\n      SYMBOL_LINK \"{name}\" 0\n"
                      "    /end CHARACTERISTIC\n")
+    for f in check:  # the calibration page's CRC-32, which a tool rewrites after a change
+        name = f"{prefix}_calibration_check.{f.name}"
+        parts.append(f"    /begin CHARACTERISTIC {name} \"CRC-32 (zlib) of {prefix}_calibration's "
+                     f"bytes: rewrite after a change, or {prefix}_integrity() fails\"\n"
+                     f"      VALUE 0x{f.address:X} RL_{f.datatype} 0 CM_RAW 0 4294967295\n"
+                     f"      SYMBOL_LINK \"{name}\" 0\n    /end CHARACTERISTIC\n")
     meas_fields = DP_MEAS_FIELDS if controller == "dp" else MEAS_FIELDS
     for f in meas:
         desc, cm, lo, hi = meas_fields[f.name]
@@ -208,12 +217,13 @@ def write_a2l(out: Path, prefix: str) -> Path:
     if not elf.is_file():
         raise EcogearError(f"{elf}: not built (--a2l needs --build)")
     stamp = json.loads((out / ".ecogear-codegen.json").read_text())
-    cal_symbol = f"{prefix}_calibration"
+    cal_symbol, check_symbol = f"{prefix}_calibration", f"{prefix}_calibration_check"
     little, structs = read_structs(
-        elf, [MEAS_SYMBOL, *([cal_symbol] if stamp.get("calibration") else [])])
+        elf, [MEAS_SYMBOL, *([cal_symbol, check_symbol] if stamp.get("calibration") else [])])
     path = out / f"{prefix}.a2l"
     with atomic_path(path) as tmp:
         tmp.write_text(a2l_text(prefix, elf, structs[MEAS_SYMBOL], structs.get(cal_symbol, []),
                                 __version__, little, stamp["controller"],
-                                stamp.get("cal_upper", {})), encoding="utf-8")
+                                stamp.get("cal_upper", {}), structs.get(check_symbol, [])),
+                       encoding="utf-8")
     return path

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .integrity import calibration_crc32
+
 
 @dataclass(frozen=True)
 class CalField:
@@ -71,4 +73,5 @@ def cal_context(ctx: dict) -> dict:
                        "value": _number(v), "float": f.ctype == "float"})
     p = ctx["prefix"]
     return {"cal_fields": fields, "cal_param": f", const volatile {p}_cal *cal",
-            "cal_arg": ", cal", "cal_own": f", &{p}_calibration"}
+            "cal_arg": ", cal", "cal_own": f", &{p}_calibration",
+            "cal_crc32": calibration_crc32(fields)}
