@@ -367,6 +367,7 @@ def _first_costs(energy, allowed, gear: int, costs) -> list[float]:
     return out
 
 
+@pytest.mark.slow
 def test_dp_step_meas_measures_the_plan(dp_cal_host, dwell_config):
     """The DP's measurement: status and gear as its plain step, score[g] the cost of the best
     plan that starts in g as the Python DP computes it (FLT_MAX where none), the feasible
@@ -401,6 +402,7 @@ def test_dp_step_meas_measures_the_plan(dp_cal_host, dwell_config):
     assert (st, nxt, m.status, m.guard, m.allowed) == (1, 2, 1, 2, 0)
 
 
+@pytest.mark.slow
 def test_dp_calibrated_shift_cost_and_dwell_plan_as_the_python_dp(dp_cal_host, dwell_config,
                                                                   tmp_path):
     """A shift cost of 20 kJ and a dwell of 2 steps written into the image: PREFIX_dp_solve

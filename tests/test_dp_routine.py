@@ -125,6 +125,7 @@ def test_codegen_controller_arguments(tmp_path, trained_model):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_dp_regeneration_is_a_noop_and_follows_the_config(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[problem]\nshift_cost_j = 900.0\n")

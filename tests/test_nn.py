@@ -204,6 +204,7 @@ def test_eval_nn_controller_cli(trained, tmp_path):
     assert r.returncode == 2 and "needs --model DIR" in r.stderr
 
 
+@pytest.mark.slow
 def test_train_out_is_a_file(tmp_path):
     f = tmp_path / "f"
     f.write_text("x")

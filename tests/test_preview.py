@@ -223,6 +223,7 @@ def test_rule_reads_the_current_step_whatever_the_preview(costs, vehicle):
     assert np.array_equal(a.gears, b.gears)
 
 
+@pytest.mark.slow
 def test_eval_preview_override_and_json(tmp_path):
     out = tmp_path / "r.json"
     plots = tmp_path / "plots"

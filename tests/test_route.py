@@ -112,6 +112,7 @@ def _no_phantom_stops(route, cycle) -> None:
     assert len(far) == 0, f"standstills away from any stop: {len(far)}, at {far[:5]} m"
 
 
+@pytest.mark.slow
 def test_the_car_stands_only_at_stops_on_every_bundled_route():
     """A lower target closer than a step's own travel once had no end speed that met it but
     standing still: longhaul-traffic stood seven times where it has no stop (every preset;

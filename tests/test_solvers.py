@@ -22,7 +22,7 @@ def test_dp_equals_brute_force_on_nedc_windows(nedc_problem, costs):
             assert w.table.allowed[np.arange(8), s1].all()
 
 
-@pytest.mark.parametrize("gears", [2, 3])
+@pytest.mark.parametrize("gears", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_dp_equals_brute_force_random_with_dwell(gears):
     rng = np.random.default_rng(gears)
     for _ in range(150):

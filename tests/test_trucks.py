@@ -227,6 +227,7 @@ def test_eco_map_tuning_beats_the_grid_points_it_passed_over(truck):
     assert dp <= total(best)
 
 
+@pytest.mark.slow
 def test_training_data_stays_within_the_vehicle():
     """truck4's training windows: none with a step no gear can drive (the x1.15 copy of the
     EPA 65 mph cruise is above the limiter everywhere, the synthetic trace's +-6 % grades
