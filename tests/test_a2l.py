@@ -119,17 +119,11 @@ def _patched(lib: Path, out: Path, field: str, value: float, symbol: str = "ecog
              fmt: str = "<f") -> Path:
     """A copy of the library with one calibration field changed in the image, at the
     address the ELF's symbol and DWARF give (as a calibration tool writes it)."""
-    from elftools.elf.elffile import ELFFile
-
     from ecogear.codegen.a2l import struct_fields
 
     addr = next(f.address for f in struct_fields(lib, symbol) if f.name == field)
     data = bytearray(lib.read_bytes())
-    with open(lib, "rb") as fh:
-        sec = next(s for s in ELFFile(fh).iter_sections()
-                   if s["sh_addr"] <= addr < s["sh_addr"] + s["sh_size"])
-        assert sec.name == ".ecogear_cal", sec.name
-        off = sec["sh_offset"] + addr - sec["sh_addr"]
+    off = _file_offset(lib, addr, ".ecogear_cal")
     data[off:off + 4] = struct.pack(fmt, value)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(data)
@@ -199,7 +193,8 @@ def test_the_calibration_page_is_under_its_own_crc(cal_host, tmp_path):
     data = changed.read_bytes()
     (check,) = struct_fields(changed, "ecogear_calibration_check")
     top = next(f for f in fields if f.name == "top_speed_mps")
-    page = data[_file_offset(changed, lo):_file_offset(changed, lo) + (hi - lo)]
+    start = _file_offset(changed, lo)
+    page = data[start:start + (hi - lo)]
     assert struct.unpack_from("<f", page, top.address - lo)[0] == 20.0
     fixed = _patched(changed, tmp_path / "b" / so.name, "crc32", zlib.crc32(page),
                      "ecogear_calibration_check", "<I")
@@ -209,12 +204,14 @@ def test_the_calibration_page_is_under_its_own_crc(cal_host, tmp_path):
     assert check.datatype == "ULONG"
 
 
-def _file_offset(lib: Path, addr: int) -> int:
+def _file_offset(lib: Path, addr: int, section: str = ".ecogear_cal") -> int:
+    """Where the byte at `addr` lies in the ELF file (it must lie in `section`)."""
     from elftools.elf.elffile import ELFFile
 
     with open(lib, "rb") as fh:
         sec = next(s for s in ELFFile(fh).iter_sections()
                    if s["sh_addr"] <= addr < s["sh_addr"] + s["sh_size"])
+        assert sec.name == section, sec.name
         return sec["sh_offset"] + addr - sec["sh_addr"]
 
 

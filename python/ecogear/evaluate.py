@@ -99,6 +99,15 @@ def pct_above(value: float, ref: float) -> float:
     return 100.0 * (value - ref) / abs(ref)
 
 
+def savings(objective: float, energy: float, base_objective: float, base_energy: float,
+            base: str) -> dict[str, float]:
+    """The saving against a baseline on what every controller optimises (energy + shift
+    costs), and the energy saving beside it, in percent."""
+    key = base.replace("-", "_")
+    return {f"saving_vs_{key}_pct": -pct_above(objective, base_objective),
+            f"energy_saving_vs_{key}_pct": -pct_above(energy, base_energy)}
+
+
 def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs,
                 perfect_dp_j: float) -> dict[str, Any]:
     entry: dict[str, Any] = {
@@ -117,9 +126,6 @@ def cycle_entry(problem: CycleProblem, runs: Sequence[SimResult], costs,
             e["differs_from_dp"] = float(np.mean(r.gears != by["dp"].gears))
         for base in BASELINES:
             if base in by and r.controller != base:
-                # the headline on what every controller optimises (energy + shift costs),
-                # the energy alone beside it
-                key = base.replace('-', '_')
-                e[f"saving_vs_{key}_pct"] = -pct_above(r.objective_j, by[base].objective_j)
-                e[f"energy_saving_vs_{key}_pct"] = -pct_above(r.energy_j, by[base].energy_j)
+                e.update(savings(r.objective_j, r.energy_j, by[base].objective_j,
+                                 by[base].energy_j, base))
     return entry

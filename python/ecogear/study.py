@@ -9,7 +9,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .config import Config
-from .evaluate import evaluate, pct_above
+from .evaluate import evaluate, savings
 from .solvers.ecomap import EcoMapParams
 from .solvers.rules import RuleParams
 
@@ -55,11 +55,9 @@ def preview_study(cfg: Config, models: Mapping[str, str], cycles: Sequence[str],
             for k, v in trained["cycles"][name]["controllers"].items():
                 # savings against the schedules of the other run
                 for sched in SCHEDULES:
-                    key = sched.replace('-', '_')
-                    v[f"saving_vs_{key}_pct"] = -pct_above(v["objective_kwh"],
-                                                           ctrls[sched]["objective_kwh"])
-                    v[f"energy_saving_vs_{key}_pct"] = -pct_above(
-                        v["energy_kwh"], ctrls[sched]["energy_kwh"])
+                    b = ctrls[sched]
+                    v.update(savings(v["objective_kwh"], v["energy_kwh"], b["objective_kwh"],
+                                     b["energy_kwh"], sched))
                 ctrls[k] = v
         out[preview] = {"preview": base["preview"], "cycles": base["cycles"]}
     return {"previews": out, "rule_tuned_params": vars(rule) if rule else None,

@@ -51,18 +51,16 @@ class Mission:
 
     def horizons(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Every point's horizon at once: (M, k) grades and limits, as horizon(i, k)."""
-        m = self.num_steps
-        idx = np.arange(m)[:, None] + np.arange(k)[None, :]
-        grade = np.where(idx < m, self.grade[np.minimum(idx, m - 1)], 0.0)
-        limit = self.limit[np.minimum(idx + 1, m)]
-        return grade.astype(F32), limit.astype(F32)
+        return self._ahead(np.arange(self.num_steps)[:, None] + np.arange(k)[None, :])
 
     def horizon(self, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:
         """What the ECU is given at point i: the grade of steps i..i+k-1 and the speed limit
         at their end points, float32 (k,). Past the route's end the road is flat and the
         limit that of its end (0 at a stop)."""
+        return self._ahead(np.arange(i, i + k))
+
+    def _ahead(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = self.num_steps
-        idx = np.arange(i, i + k)
         grade = np.where(idx < m, self.grade[np.minimum(idx, m - 1)], 0.0)
         limit = self.limit[np.minimum(idx + 1, m)]
         return grade.astype(F32), limit.astype(F32)

@@ -51,6 +51,9 @@ class DistanceModel:
         v = cfg.vehicle
         self.delta_m = v.rotating_mass_factor * v.mass_kg
         self.num_gears = vehicle.num_gears
+        # _one's per-gear constants
+        self._trac = vehicle.ratios * v.transmission_efficiency
+        self._w_limit = vehicle.motor.max_speed * (1 + LIMIT_TOL)
 
     def accel(self, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
         v0, v1 = np.asarray(v0, dtype=float), np.asarray(v1, dtype=float)
@@ -85,7 +88,7 @@ class DistanceModel:
         summed in another order, which moves the energy by rounding only (a test holds the
         two within 1e-12)."""
         veh, cv = self.vehicle, self.vehicle.cfg.vehicle
-        k = self._consts
+        poly = veh.motor.poly
         a = (v1 * v1 - v0 * v0) / (2.0 * self.step_m)
         v_mid = 0.5 * (v0 + v1)
         dt = 2.0 * self.step_m / (v0 + v1) if v0 + v1 > 0 else math.inf
@@ -99,34 +102,19 @@ class DistanceModel:
             force = 0.0
         tw = force * cv.wheel_radius_m
         w = v_mid * veh.ratios / cv.wheel_radius_m
-        t_req = tw / k.trac if tw >= 0 else tw * cv.transmission_efficiency / veh.ratios
+        t_req = tw / self._trac if tw >= 0 else tw * cv.transmission_efficiency / veh.ratios
         t_max = np.minimum(veh.motor.peak_torque,
                            veh.motor.peak_power / np.maximum(w, SPEED_FLOOR_RAD_S))
-        speed_ok = max(v0, v1) * veh.ratios / cv.wheel_radius_m <= k.w_limit
+        speed_ok = max(v0, v1) * veh.ratios / cv.wheel_radius_m <= self._w_limit
         feasible = speed_ok & (t_req <= t_max * (1 + LIMIT_TOL))
         torque = np.clip(t_req, -t_max, t_max)
-        t, ws = torque / k.t_scale, w / k.w_scale
-        r = k.rho
+        t, ws = torque / poly.torque_scale, w / poly.speed_scale
+        r = poly.rho
         power = (r[0, 0] + ws * (r[0, 1] + ws * r[0, 2])
                  + t * (r[1, 0] + ws * (r[1, 1] + ws * r[1, 2])
                         + t * (r[2, 0] + ws * (r[2, 1] + ws * r[2, 2]))))
         energy = power * (dt if math.isfinite(dt) else 0.0)
         return StepCosts(energy, feasible, np.float64(dt), np.float64(a), torque, w)
-
-    @property
-    def _consts(self):
-        c = getattr(self, "_k", None)
-        if c is None:
-            veh, cv = self.vehicle, self.vehicle.cfg.vehicle
-            poly = veh.motor.poly
-
-            class _K:
-                trac = veh.ratios * cv.transmission_efficiency
-                w_limit = veh.motor.max_speed * (1 + LIMIT_TOL)
-                t_scale, w_scale, rho = poly.torque_scale, poly.speed_scale, poly.rho
-
-            c = self._k = _K
-        return c
 
     def comfort_range(self, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The end speeds the driver's comfort limits allow from v0."""

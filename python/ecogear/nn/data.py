@@ -4,7 +4,7 @@ plus augmentation (speed-scaled copies and synthetic accelerate/cruise/brake tra
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -66,13 +66,12 @@ class Dropped:
 
 
 def take(ws: WindowSet, keep: np.ndarray) -> WindowSet:
-    return WindowSet(*(getattr(ws, f)[keep] for f in
-                       ("speed", "accel", "grade", "energy", "allowed", "gear")))
+    return WindowSet(*(getattr(ws, f.name)[keep] for f in fields(WindowSet)))
 
 
 def concat(sets: Sequence[WindowSet]) -> WindowSet:
-    return WindowSet(*(np.concatenate([getattr(s, f) for s in sets])
-                       for f in ("speed", "accel", "grade", "energy", "allowed", "gear")))
+    return WindowSet(*(np.concatenate([getattr(s, f.name) for s in sets])
+                       for f in fields(WindowSet)))
 
 
 def synthetic_cycle(rng: np.random.Generator, duration_s: int, dt: float, with_grade: bool,
