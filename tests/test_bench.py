@@ -71,6 +71,19 @@ def test_bench_json_has_every_method(bench):
     assert 0 < cold["min"] <= cold["median"] <= cold["p99"] <= cold["max"]
 
 
+def _weight_bytes(build, key: str) -> int:
+    """Bytes of the network's constant arrays in the built library (nm -S)."""
+    from ecogear.codegen.targets import TARGETS
+
+    target = {"arm": "arm", "aarch64": "aarch64", "cortex_m7": "cortex-m7"}[key]
+    out = subprocess.run([TARGETS[target].tools + "nm", "-S", "--defined-only",
+                          str(build / "libecogear_controller.a")], capture_output=True,
+                         text=True, check=True).stdout
+    return sum(int(p[1], 16) for p in (ln.split() for ln in out.splitlines())
+               if len(p) == 4 and re.fullmatch(r"ecogear_(w\d+|b\d+|gear_bias0|w_out|b_out|"
+                                               r"b_first)", p[3]))
+
+
 @pytest.mark.parametrize("key", CROSS_METHODS)
 def test_cross_counts_agree_and_barely_vary_across_windows(bench, key):
     _, res, _ = bench
@@ -85,11 +98,15 @@ def test_cross_counts_agree_and_barely_vary_across_windows(bench, key):
         # measured 0.64 % over every window of the 3 cycles: 1.5 % leaves room for a branch
         assert per_window["max"] <= 1.015 * per_window["min"], per_window
         assert a["text_rodata_bytes"] <= 32 * 1024
+        # the check reads every weight byte (4 bits a time: about 12 instructions a byte)
+        weights = _weight_bytes(bench[0] / "work" / key / "build", key.split("_", 1)[1])
+        assert 8 * weights < a["integrity_instructions_per_check"] < 16 * weights, a
     else:
         # the DP's branches depend on the window (feasibility, the minima): measured
         # 6.0 % (arm), 9.6 % (aarch64) and 8.9 % (cortex-m7) over the benchmark windows
         assert per_window["max"] <= 1.15 * per_window["min"], per_window
         assert a["text_rodata_bytes"] <= 4 * 1024  # no weights
+        assert 0 < a["integrity_instructions_per_check"] < 100  # no arrays to check
     assert a["data_bss_bytes"] <= 1024
     assert 0 < a["max_stack_bytes"] <= 1024
     assert a["ram_bytes"] == a["data_bss_bytes"] + a["max_stack_bytes"] <= 4 * 1024

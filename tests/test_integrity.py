@@ -128,6 +128,54 @@ def test_the_reference_crc_is_the_literals_crc():
     assert got["crc_regions"] == ["p_w0", "p_gear_bias0", "p_w_out", "p_b_out"]
 
 
+def test_every_injected_fault_in_the_eco_drive_routine_is_detected(eco_model, eco_host,
+                                                                   tmp_path):
+    """The eco-drive routine's check: 1,000 faults in its weights on the host library; after
+    a failure every decision is ERR_INTEGRITY with the gear and the speed held (the car's
+    cruise control drives), and the closed-loop harness refuses to start on the image."""
+    from ecogear.ecodrive.harness import EcoCLib
+
+    so = eco_host / "build" / "libecogear_controller.so"
+    regions = _regions(so, _names(eco_host))
+    image = so.read_bytes()
+    lib = EcoCLib(so)
+    n = lib.horizon
+    grade, limit = np.zeros(n, np.float32), np.full(n, 25.0, np.float32)
+    set_speed, now = 80 / 3.6, 21.0
+    assert lib.integrity() == OK and lib.step(grade, limit, now, set_speed, 0.0, 2)[0] >= 0
+    detected = missed = 0
+    for i, (off, mask) in enumerate(_faults(regions, 1000, np.random.default_rng(2))):
+        data = bytearray(image)
+        data[off] ^= mask
+        path = tmp_path / f"libf{i}_controller.so"
+        path.write_bytes(bytes(data))
+        bad = EcoCLib(path, prefix="ecogear")
+        if bad.integrity() == ERR_INTEGRITY:
+            detected += 1
+            assert bad.step(grade, limit, now, set_speed, 0.0, 2) == (ERR_INTEGRITY, 2, now)
+            assert bad.first(grade, limit, now, set_speed, 0.0, 2)[0] == ERR_INTEGRITY
+            assert bad.integrity() == ERR_INTEGRITY  # latched
+        else:
+            missed += 1
+        path.unlink()
+    print(json.dumps({"faults": detected + missed, "detected": detected, "missed": missed}))
+    assert missed == 0 and detected == 1000
+    # the closed-loop harness's start-up check (the ECU's) refuses the image
+    from ecogear.codegen.ecodrive import setup_of
+    from ecogear.ecodrive.harness import EcoCController
+    from ecogear.errors import EcogearError
+    from ecogear.nn.manifest import read_manifest
+
+    data = bytearray(image)
+    data[regions[0][1]] ^= 0x01
+    (tmp_path / "libecogear_controller.so").write_bytes(bytes(data))
+    s = setup_of(read_manifest(eco_model), eco_model)
+    ctrl = EcoCController(tmp_path / "libecogear_controller.so", s, s.time_weight)
+    with pytest.raises(EcogearError, match="integrity check failed"):
+        ctrl.reset(s.mission(s.cfg.ecodrive.routes[0]))
+    EcoCController(so, s, s.time_weight).reset(s.mission(s.cfg.ecodrive.routes[0]))
+
+
 class CLibI:
     """The library's integrity check and flat-road step through ctypes."""
 
@@ -147,26 +195,20 @@ class CLibI:
         return int(st), int(nxt.value)
 
 
-@pytest.mark.parametrize("target", ["arm", "aarch64", "cortex-m7"])
-def test_injected_faults_are_detected_on_the_target(target, request, tmp_path):
-    """The ECU task built for the target (statically linked: the weights are in its image),
-    one fault per run at the ELF's address of a random constant word, run under qemu: it must
-    stop at its start-up check (exit 2). 1,000 faults (half single bits, half bytes) on the
-    A15 and the A53; on the M7, whose board takes 0.17 s a run, 300 here (1,000 measured
-    once: the closing note of #27)."""
+def _inject_on_target(gen: Path, target: str, n: int, seed: int, work: Path) -> dict:
+    """n faults into the constant words of gen's ECU task (statically linked: the weights are
+    in its image), one per qemu run; the task must stop at its integrity check (exit 2)."""
     from ecogear.codegen.targets import TARGETS
 
     t = TARGETS[target]
-    gen = request.getfixturevalue(t.key)
     exe = gen / "build" / "ecogear_ecu_task"
     regions = _regions(exe, _names(gen))
     image = exe.read_bytes()
     ok = subprocess.run(t.command(str(exe)), capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0 and "ecu task:" in ok.stdout, ok.stdout + ok.stderr
-    bad = tmp_path / "ecu_task"
+    bad = work / "ecu_task"
     counts = {"detected": 0, "missed": 0, "crashed": 0}
-    n = int(os.environ.get("ECOGEAR_FAULTS", 300 if t.bare_metal else 1000))
-    for off, mask in _faults(regions, n, np.random.default_rng(1)):
+    for off, mask in _faults(regions, n, np.random.default_rng(seed)):
         data = bytearray(image)
         data[off] ^= mask
         bad.write_bytes(bytes(data))
@@ -178,4 +220,31 @@ def test_injected_faults_are_detected_on_the_target(target, request, tmp_path):
             key = "crashed"
         counts[key] += 1
     print(target, json.dumps(counts))
+    return counts
+
+
+@pytest.mark.parametrize("target", ["arm", "aarch64", "cortex-m7"])
+def test_injected_faults_are_detected_on_the_target(target, request, tmp_path):
+    """The gear-only ECU task under qemu: 1,000 faults (half single bits, half bytes) on the
+    A15 and the A53; on the M7, whose board takes 0.17 s a run, 300 here (1,000 measured
+    once: the closing note of #27)."""
+    from ecogear.codegen.targets import TARGETS
+
+    gen = request.getfixturevalue(TARGETS[target].key)
+    n = int(os.environ.get("ECOGEAR_FAULTS", 300 if TARGETS[target].bare_metal else 1000))
+    counts = _inject_on_target(gen, target, n, 1, tmp_path)
+    assert counts == {"detected": n, "missed": 0, "crashed": 0}
+
+
+def test_injected_faults_in_the_eco_drive_routine_are_detected_on_the_a15(eco_model,
+                                                                          tmp_path_factory,
+                                                                          tmp_path):
+    """The eco-drive ECU task for the A15 under qemu, 300 faults (ECOGEAR_FAULTS for more):
+    it stops at its start-up check."""
+    from .conftest import _generate, _need_cross_tools
+
+    _need_cross_tools()
+    gen = _generate(eco_model, tmp_path_factory, "arm")
+    n = int(os.environ.get("ECOGEAR_FAULTS", 300))
+    counts = _inject_on_target(gen, "arm", n, 4, tmp_path)
     assert counts == {"detected": n, "missed": 0, "crashed": 0}

@@ -115,6 +115,15 @@ def qemu_per_call(bench_exe: Path, target: str = "arm",
     return (counts[1] - counts[0]) / (calls[1] - calls[0])
 
 
+def qemu_integrity_per_check(bench_exe: Path, target: str = "arm",
+                             calls: tuple[int, int] = (1, 3)) -> float:
+    """Executed guest instructions of one PREFIX_integrity() (the benchmark program's
+    --integrity loop, two call counts differenced)."""
+    counts = [sum(1 for _ in _trace(bench_exe, [str(n), "--count-only", "--integrity"], target))
+              for n in calls]
+    return (counts[1] - counts[0]) / (calls[1] - calls[0])
+
+
 def _symbols(nm: str, path: Path) -> list[tuple[int, int, str]]:
     out = _run([nm, "-S", "--defined-only", str(path)]).stdout
     syms = []

@@ -55,6 +55,8 @@ def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str) 
             "mean": float(per_window.mean()), "max": int(per_window.max()),
             "windows": int(len(per_window))},
         "sections_bytes": sections,
+        "integrity_instructions_per_check": native.qemu_integrity_per_check(
+            build / f"{prefix}_bench", target),
         "text_rodata_bytes": sections["text"] + sections["rodata"],
         "data_bss_bytes": sections["data"] + sections["bss"],
         "max_stack_bytes": stack["step_path_bytes"], "stack_frames": stack["frames"],

@@ -200,7 +200,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "has_b_first": False,
     }
     ctx.update(layers_context(ir, layout, f"{model_dir}/model.onnx", rows=g + 1))
-    ctx.update(integrity_context(ctx))  # the weights file's CRC (the check: not here yet)
+    ctx.update(integrity_context(ctx))  # the weights file's CRC, PREFIX_integrity's arrays
     ctx["cases"] = _golden(model, s, ctx, time_w)
     ctx.update(_bench(s))
     ctx.update(_ecu(s))

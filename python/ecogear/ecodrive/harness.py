@@ -16,7 +16,7 @@ from .mission import Mission
 from .setup import EcoSetup
 from .sim import Decision, Observation
 
-STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", 3: "STANDBY", -1: "ERR_ARG"}
+STATUS = {0: "OK", 1: "HELD", 2: "SHIELDED", 3: "STANDBY", -1: "ERR_ARG", -2: "ERR_INTEGRITY"}
 F32P = ctypes.POINTER(ctypes.c_float)
 
 
@@ -34,6 +34,7 @@ class EcoCLib:
             model_hash = getattr(self.lib, f"{prefix}_model_hash")
             problem = getattr(self.lib, f"{prefix}_preview")
             dims = getattr(self.lib, f"{prefix}_dims")
+            integrity = getattr(self.lib, f"{prefix}_integrity")
         except (OSError, AttributeError) as e:
             raise EcogearError(f"{path}: not an ecogear eco-drive routine ({e})") from None
         f, i32 = ctypes.c_float, ctypes.c_int32
@@ -42,6 +43,8 @@ class EcoCLib:
         band.argtypes = [F32P, f, F32P, F32P]
         for fn in (step, first, band):
             fn.restype = ctypes.c_int
+        integrity.argtypes = []
+        integrity.restype = ctypes.c_int
         for fn in (model_hash, problem):
             fn.argtypes = []
             fn.restype = ctypes.c_char_p
@@ -51,6 +54,7 @@ class EcoCLib:
         dims(d)
         self.horizon, self.num_gears, self.num_inputs = int(d[0]), int(d[1]), int(d[2])
         self._step, self._first, self._band = step, first, band
+        self._integrity = integrity
         self.model_hash = model_hash().decode()
         self.problem = json.loads(problem().decode())
         if self.problem.get("kind") != "ecodrive":
@@ -80,6 +84,10 @@ class EcoCLib:
         st = self._first(g.ctypes.data_as(F32P), lim.ctypes.data_as(F32P), speed_now,
                          set_speed, time_weight, gear, scores.ctypes.data_as(F32P))
         return int(st), scores
+
+    def integrity(self) -> int:
+        """PREFIX_integrity: 0 (OK) or -2 (ERR_INTEGRITY, latched)."""
+        return int(self._integrity())
 
     def band(self, limit: np.ndarray, set_speed: float) -> tuple[np.ndarray, np.ndarray]:
         lim = self._f32(limit)
@@ -112,7 +120,10 @@ class EcoCController:
         self.time_w = float(np.float32(time_w))
 
     def reset(self, mission: Mission) -> None:
-        pass
+        # the ECU's start-up check, before the first decision
+        if self.lib.integrity() != 0:
+            raise EcogearError(f"{self.lib.path}: the integrity check failed (the weights in "
+                               f"the image are not the generated ones)")
 
     def decide(self, obs: Observation) -> Decision:
         st, g, v = self.lib.step(obs.grade, obs.limit, float(np.float32(obs.speed)),
