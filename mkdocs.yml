@@ -39,6 +39,7 @@ nav:
       - FMU, MISRA, A2L and AUTOSAR: formats.md
       - Eco-drive (speed and gear together): ecodrive.md
       - Benchmarks: benchmarks.md
+      - Sweeps on Ray: sweeps.md
       - Safety manual: safety.md
   - Results:
       - Gear-only problem: results.md

@@ -228,6 +228,27 @@ def cli_argv(prog: str, *args: str) -> list[str]:
     return [sys.executable, "-c", code, *args]
 
 
+def run_main(prog: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """A console script's entry function (ecogear.cli's PROG_main, what the script calls)
+    in this process, its exit status and output as run_cli gives them: for the many
+    error-path checks, which would otherwise pay a fresh interpreter and torch's import each
+    (run_cli keeps the process-level ones)."""
+    import contextlib
+    import io
+
+    from ecogear import cli
+
+    main = getattr(cli, f"{prog.replace('ecogear-', '')}_main")
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
+            contextlib.chdir(cwd or Path.cwd()):
+        try:
+            code = main(list(args))
+        except SystemExit as e:  # argparse's usage errors
+            code = e.code if isinstance(e.code, int) else 2
+    return subprocess.CompletedProcess([prog, *args], code, out.getvalue(), err.getvalue())
+
+
 def run_cli(*args: str, cwd: Path | None = None, **kwargs) -> subprocess.CompletedProcess:
     """Runs a console script the way a user does; kwargs go to subprocess.run."""
     return subprocess.run(cli_argv(*args), capture_output=True, text=True, cwd=cwd,

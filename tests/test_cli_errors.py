@@ -1,6 +1,7 @@
-"""Every CLI on bad input, through the real entry points in a subprocess: exit status 2, one
-line on stderr naming the file and the field or line at fault, no traceback, and nothing a
-previous run wrote is overwritten."""
+"""Every CLI on bad input, through its entry function (in this process: conftest.run_main; in
+a subprocess where the process itself matters: a missing file, a full disk): exit status 2,
+one line on stderr naming the file and the field or line at fault, no traceback, and nothing
+a previous run wrote is overwritten."""
 
 import hashlib
 import json
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import run_cli
+from .conftest import run_cli, run_main
 
 CSV_CASES = {
     "empty": ("time_s,speed_kmh\n", "need at least two data rows"),
@@ -62,7 +63,7 @@ def test_bad_cycle_csv(case, tmp_path):
     csv = tmp_path / f"{case}.csv"
     csv.write_text(body)
     out = tmp_path / "res.json"
-    r = run_cli("ecogear-eval", "--cycle", str(csv), "--controller", "rule", "--no-progress",
+    r = run_main("ecogear-eval", "--cycle", str(csv), "--controller", "rule", "--no-progress",
                 "--json", str(out))
     _one_line_error(r, f"{case}.csv", needle)
     assert not out.exists()
@@ -74,7 +75,7 @@ def test_bad_config(case, tmp_path, previous):
     toml = tmp_path / f"{case}.toml"
     toml.write_text(body)
     out, before = previous
-    r = run_cli("ecogear-train", "--config", str(toml), "--out", str(out), "--no-progress")
+    r = run_main("ecogear-train", "--config", str(toml), "--out", str(out), "--no-progress")
     _one_line_error(r, f"{case}.toml", needle)
     assert _tree_digest(out) == before
 
@@ -130,17 +131,18 @@ def test_damaged_model_folder(case, trained_model, host_out, tmp_path):
     shutil.copytree(trained_model, model)
     needle = _damage(model, case)
     out, before = host_out
-    r = run_cli("ecogear-codegen", "--model", str(model), "--target", "host", "--out", str(out))
+    r = run_main("ecogear-codegen", "--model", str(model), "--target", "host", "--out",
+                 str(out))
     if case == "pt_truncated_rehashed":  # codegen reads only model.onnx and manifest.json
         assert r.returncode == 0, r.stderr
     else:
         _one_line_error(r, needle)
         assert _tree_digest(out) == before
     if case != "onnx_truncated_rehashed":  # the PyTorch controller does not read model.onnx
-        r = run_cli("ecogear-eval", "--controller", "nn", "--model", str(model),
+        r = run_main("ecogear-eval", "--controller", "nn", "--model", str(model),
                     "--no-progress")
         _one_line_error(r, needle)
-    r = run_cli("ecogear-bench", "--model", str(model), "--work", str(tmp_path / "w"))
+    r = run_main("ecogear-bench", "--model", str(model), "--work", str(tmp_path / "w"))
     _one_line_error(r, needle)
     assert not (tmp_path / "w").exists()  # refused before anything is generated or built
 
@@ -171,7 +173,7 @@ def test_output_path_is_a_file(trained_model, tmp_path):
         ("ecogear-bench", "--model", str(trained_model), "--work", str(f)),
     ]
     for args in cases:
-        _one_line_error(run_cli(*args), str(f))
+        _one_line_error(run_main(*args), str(f))
         assert f.read_text() == "mine"
 
 
@@ -223,4 +225,4 @@ def test_read_only_folder(trained_model, read_only_dir):
         ("ecogear-bench", "--model", str(trained_model), "--work", str(ro / "w")),
     ]
     for args in cases:
-        _one_line_error(run_cli(*args), "Read-only file system")
+        _one_line_error(run_main(*args), "Read-only file system")

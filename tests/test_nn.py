@@ -259,3 +259,24 @@ def test_rollout_loss_is_the_closed_loop_cost_of_the_decisions(nedc_problem):
                       + float(data.window_cost[s + steps, :, 0].sum())) / (steps + 1)
                      for s in starts.tolist()])
     assert zero == pytest.approx(want0, rel=1e-5)
+
+
+def test_a_vehicle_that_cannot_drive_its_training_cycle_is_refused():
+    """A 3 kW motor cannot follow NEDC (480 of its 1180 steps in no gear): training refuses
+    it, naming the cycle, instead of learning from what is left; the presets pass."""
+    from ecogear.cycles import load_cycle
+    from ecogear.nn.data import refuse_undrivable
+    from ecogear.problem import CycleProblem
+    from ecogear.vehicle import Vehicle
+
+    cfg = load_config()
+    weak = dataclasses.replace(cfg, motor=dataclasses.replace(cfg.motor, peak_power_w=3000.0))
+    for c, ok in ((cfg, True), (weak, False)):
+        v = Vehicle(c)
+        problems = [CycleProblem(load_cycle(n, 1.0, v), v, 8) for n in c.training.cycles]
+        if ok:
+            refuse_undrivable(problems)
+        else:
+            with pytest.raises(EcogearError, match=r"training.cycles\[0\]: 'nedc': 480 of 1180 "
+                                                   "steps are beyond the vehicle"):
+                refuse_undrivable(problems)

@@ -311,3 +311,65 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     return _run("ecogear-bench", body)
+
+
+def sweep_main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="ecogear-sweep",
+        description="Train and evaluate a family of variants (a grid of config overrides x "
+                    "seeds x previews) on Ray: one task per training, one per evaluation. "
+                    "Resumable: each unit is stored under its digest in OUT.")
+    p.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (docs/sweeps.md)")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="the sweep's folder: models, evaluations, results.csv, summary.md")
+    p.add_argument("--address", metavar="HOST:PORT",
+                   help="a running Ray cluster (ray start --head); default: a local Ray on "
+                        "this machine's cores")
+    p.add_argument("--num-cpus", type=int, metavar="N",
+                   help="cores of the local Ray (default: all; 1 runs the units one after "
+                        "another)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="a line per finished unit instead of a progress bar")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        import fcntl
+        import time
+
+        from .sweep import engine, report
+        from .sweep.spec import load_sweep
+
+        if args.num_cpus is not None and args.num_cpus <= 0:
+            raise EcogearError(f"--num-cpus: must be > 0, got {args.num_cpus}")
+        if args.address and args.num_cpus:
+            raise EcogearError("--num-cpus: only for a local Ray (the cluster has its own)")
+        spec = load_sweep(args.sweep)  # every cell validated before any work
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise EcogearError(f"--out: {out} exists and is not a folder")
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / ".lock", "w") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise EcogearError(f"--out: {out} is in use by another ecogear-sweep") from None
+            todo = engine.plan(spec, out)
+            ran = sum(not u.done for u in todo)
+            t0 = time.monotonic()
+            engine.run(todo, args.address, args.num_cpus,
+                       engine.stderr_progress(ran, not args.no_progress and sys.stderr.isatty()))
+            seconds = time.monotonic() - t0
+            table = report.rows(spec, todo)
+            report.write_csv(out / "results.csv", table)
+            report.plots(out, table)
+            from .atomic import write_text
+
+            text = report.summary(spec, table, seconds, ran, len(todo))
+            write_text(out / "summary.md", text)
+        print(text)
+        failed = [u for u in todo if not (u.result or {}).get("ok")]
+        print(f"ecogear-sweep: {len(todo)} units ({ran} run now, {len(failed)} failed) in "
+              f"{seconds:.1f} s; {out}/results.csv, summary.md, saving.png, gap.png")
+        return 1 if failed else 0
+
+    return _run("ecogear-sweep", body)

@@ -523,6 +523,14 @@ def _validate_ecodrive(cfg: Config, src: str) -> None:
                            f"0 < low < high, got {list(lo_hi)}")
 
 
+def with_overrides(cfg: Config, raw: dict[str, Any], src: str) -> Config:
+    """cfg with a TOML-shaped table of overrides applied ({"vehicle": {"mass_kg": 18000}}),
+    validated as a config file is; errors name `src`."""
+    cfg = _apply(cfg, raw, src)
+    _validate(cfg, src)
+    return cfg
+
+
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:
     """The preset's config, overridden by the TOML file at `path` if given."""
     if preset not in PRESETS:

@@ -10,6 +10,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from ..cycles import KMH, Cycle, load_cycle
+from ..errors import EcogearError
 from ..preview import Preview
 from ..problem import CycleProblem
 from ..route import Capability
@@ -120,6 +121,23 @@ def training_problems(vehicle: Vehicle, cycles: Sequence[str], horizon: int, dt:
         total = int(sum(c.duration_s for c in base))
         all_cycles.append(synthetic_cycle(rng, total, dt, use_grade, vehicle))
     return [CycleProblem(c, vehicle, horizon, preview) for c in all_cycles]
+
+
+# a named training cycle with more of its steps beyond the vehicle is refused: the variant
+# cannot drive it (the bundled presets' worst is 4 of 668 steps, truck12 on the ARB transient)
+MAX_BEYOND = 0.05
+
+
+def refuse_undrivable(problems: Sequence[CycleProblem]) -> None:
+    """EcogearError if a training cycle has more than MAX_BEYOND of its steps beyond the
+    vehicle in every gear (a motor too weak for it, a limiter below its speeds): the network
+    would learn from what is left, and its figures would describe another cycle."""
+    for i, p in enumerate(problems):
+        bad = int((~p.table.feasible.any(axis=1)[: p.num_steps]).sum())
+        if bad > MAX_BEYOND * p.num_steps:
+            raise EcogearError(f"training.cycles[{i}]: {p.cycle.name!r}: {bad} of {p.num_steps} "
+                               f"steps are beyond the vehicle in every gear (its motor's "
+                               f"envelope or top speed): it cannot drive its training cycle")
 
 
 def training_windows(problems: Sequence[CycleProblem],

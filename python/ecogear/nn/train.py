@@ -27,7 +27,7 @@ from ..sim import simulate
 from ..vehicle import Vehicle
 from .closed_loop import ClosedLoopScore
 from .controller import NNController
-from .data import WindowSet, training_problems, training_windows
+from .data import WindowSet, refuse_undrivable, training_problems, training_windows
 from .features import window_features
 from .loss import binary_penalty, relaxed_objective, training_costs
 from .model import GearNet
@@ -214,6 +214,7 @@ def _setup(cfg: Config) -> _Setup:
     problems = [p for r in range(reps) for p in training_problems(
         vehicle, cycles, cfg.problem.horizon, cfg.problem.dt_s, tc.augment, tc.use_grade,
         tc.seed, dataclasses.replace(preview, realisation=preview.realisation + r))]
+    refuse_undrivable(problems[: len(cycles)])  # the named cycles, before their copies
     ws, dropped = training_windows(problems, vehicle.num_gears)
     scales = cost_scales(cfg, ws)
     x, c, g0 = _tensors(ws, spec, scales)

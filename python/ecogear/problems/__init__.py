@@ -39,6 +39,15 @@ class Problem:
     # its table
     bench: Callable[..., dict]
     bench_table: Callable[..., str]
+    # ecogear-sweep: the baselines it evaluates beside the network by default, the one whose
+    # saving is its headline, what the network's own evaluation needs beside it (its gap to
+    # the exact MPC; the eco-drive's equal trip time), the results' key of the cycles or
+    # routes, and whether the problem takes a speed preview (training and evaluation)
+    sweep_baselines: tuple[str, ...] = ()
+    headline: str = ""
+    reference: tuple[str, ...] = ()
+    entries_key: str = "cycles"
+    has_preview: bool = True
 
 
 _MODULES = {"gearshift": "ecogear.problems.gearshift", "ecodrive": "ecogear.problems.ecodrive"}

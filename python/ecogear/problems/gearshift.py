@@ -87,4 +87,5 @@ DEFAULT_CONTROLLERS = ("dp", "bonmin", "rule", "rule-tuned", "eco-map")
 PROBLEM = Problem("gearshift", "the gear over a given speed trace (time steps)",
                   ("training", "epochs"), _train,
                   _section, _render, _summary, _evaluate, _markdown, _text, _bench,
-                  _bench_table)
+                  _bench_table, sweep_baselines=("dp", "eco-map", "rule-tuned"),
+                  headline="eco-map", reference=("dp",))

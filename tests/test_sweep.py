@@ -1,0 +1,175 @@
+"""ecogear-sweep: the sweep file validated cell by cell before any work; on a real Ray head
+(ray start --head, a second process) a small car sweep with one infeasible cell, a worker
+killed mid-training and retried by Ray, and a second run that does no work."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ecogear.errors import EcogearError
+from ecogear.sweep.spec import load_sweep
+
+from .conftest import cli_argv, run_cli
+
+
+def _sweep(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "sweep.toml"
+    p.write_text(body)
+    return p
+
+
+@pytest.mark.parametrize("body, message", [
+    ('seeds = [0]\n[grid]\n"vehicle.mass_kg" = [1500.0, -3.0]\n',
+     "cell 1 (vehicle.mass_kg=-3.0): vehicle.mass_kg: must be > 0"),
+    ('[grid]\n"vehicle.mass" = [1500.0]\n', "cell 0 (vehicle.mass=1500.0): vehicle.mass: "
+                                           "unknown key"),
+    ('[grid]\n"massive" = [1.0]\n', "grid.massive: expected a field as section.name"),
+    ('[grid]\n"vehicle.gear_ratios" = [[4.0, 8.0]]\n',
+     "cell 0 (vehicle.gear_ratios=[4.0, 8.0]): vehicle.gear_ratios: must be in descending"),
+    ('seeds = [0, 0]\n', "seeds: repeated values"),
+    ('seeds = "0"\n', "seeds: expected a non-empty list of integers"),
+    ('cycles = ["nowhere.csv"]\n', "cycles[0]: 'nowhere.csv' is neither a bundled cycle"),
+    ('baselines = ["nn"]\n', "baselines: unknown 'nn'"),
+    ('previews = ["psychic"]\n', "previews: unknown 'psychic'"),
+    ('epochs = 0\n', "epochs: expected an integer > 0"),
+    ('target = "z80"\n', "target: unknown 'z80'"),
+    ('colour = "red"\n', "unknown key 'colour'"),
+    ('preset = "truck4"\nproblem_kind = 1\n', "unknown key 'problem_kind'"),
+    ('preset = "bus"\n', "--preset: unknown preset 'bus'"),
+    ('[grid]\n"problem.kind" = ["gearshift", "ecodrive"]\n',
+     "cell 1 (problem.kind='ecodrive'): problem.kind: every cell solves the base's problem"),
+    ('[grid]\n"vehicle.mass_kg" = [1500, 1500.0]\n', "[grid]: two cells give the same config"),
+])
+def test_a_bad_sweep_file_is_refused_naming_the_cell_and_field(tmp_path, body, message):
+    path = _sweep(tmp_path, body)
+    with pytest.raises(EcogearError) as e:
+        load_sweep(path)
+    assert message in str(e.value) and str(path) in str(e.value), str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_the_grid_gives_every_combination_validated(tmp_path):
+    path = _sweep(tmp_path, 'preset = "truck4"\nseeds = [0, 3]\ncycles = ["epa65"]\n'
+                            '[grid]\n"vehicle.mass_kg" = [18000.0, 40000.0]\n'
+                            '"problem.shift_cost_j" = [1000.0, 4000.0, 9000.0]\n')
+    spec = load_sweep(path)
+    assert len(spec.cells) == 6 and spec.seeds == [0, 3] and spec.cycles == ["epa65"]
+    assert {(c.cfg.vehicle.mass_kg, c.cfg.problem.shift_cost_j) for c in spec.cells} == {
+        (m, s) for m in (18000.0, 40000.0) for s in (1000.0, 4000.0, 9000.0)}
+    assert spec.baselines == ["dp", "eco-map", "rule-tuned"]  # the gear-only problem's
+    assert len({c.digest for c in spec.cells}) == 6
+
+
+def test_the_cli_refuses_a_bad_cell_in_one_line_before_any_work(tmp_path):
+    path = _sweep(tmp_path, '[grid]\n"motor.peak_power_w" = [60000.0, 0.0]\n')
+    r = run_cli("ecogear-sweep", str(path), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "cell 1 (motor.peak_power_w=0.0): motor.peak_power_w: must be > 0" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+RAY_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_MODE": "token"}
+
+
+@pytest.fixture
+def ray_head(tmp_path):
+    """A Ray head of 2 CPUs on loopback, started as a user would (the venv's `ray`)."""
+    ray = Path(sys.executable).with_name("ray")
+    port = _free_port()
+    env = {**os.environ, **RAY_ENV}
+    r = subprocess.run([str(ray), "start", "--head", f"--port={port}", "--num-cpus=2",
+                        "--include-dashboard=false", "--disable-usage-stats"],
+                       capture_output=True, text=True, env=env, timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    try:
+        yield f"127.0.0.1:{port}", env
+    finally:
+        subprocess.run([str(ray), "stop", "--force"], capture_output=True, env=env,
+                       timeout=120)
+
+
+SWEEP = """preset = "default"
+seeds = [0]
+cycles = ["nedc"]
+baselines = ["dp", "rule"]
+epochs = 2
+[grid]
+"problem.shift_cost_j" = [1000.0, 3000.0]
+"motor.peak_power_w" = [60000.0, 3000.0]
+"""
+
+
+def _kill_first_training(proc: subprocess.Popen, timeout: float = 300) -> int:
+    """SIGKILL the first Ray worker seen running a training (its title ray::ecogear-train)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout and proc.poll() is None:
+        out = subprocess.run(["pgrep", "-f", "ray::ecogear-train"], capture_output=True,
+                             text=True).stdout.split()
+        for pid in map(int, out):
+            time.sleep(2)  # mid-training, not at its start
+            try:
+                if b"ecogear-train" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    os.kill(pid, signal.SIGKILL)
+                    return pid
+            except (FileNotFoundError, ProcessLookupError):
+                pass  # that training finished meanwhile
+        time.sleep(0.5)
+    raise AssertionError("no training worker seen")
+
+
+@pytest.mark.slow
+def test_a_sweep_on_a_ray_head_survives_a_killed_worker_and_resumes(ray_head, tmp_path):
+    address, env = ray_head
+    path = _sweep(tmp_path, SWEEP)
+    out = tmp_path / "out"
+    argv = cli_argv("ecogear-sweep", str(path), "--out", str(out), "--address", address,
+                    "--no-progress")
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    killed = _kill_first_training(proc)
+    stdout, stderr = proc.communicate(timeout=900)
+    # the infeasible cells (3 kW cannot drive NEDC) fail, the others complete
+    assert proc.returncode == 1, stdout + stderr
+    assert killed > 0
+    with open(out / "results.csv") as f:
+        table = list(csv.DictReader(f))
+    keys = [(r["cell"], r["seed"], r["route"], r["controller"]) for r in table]
+    assert len(keys) == len(set(keys))  # nothing counted twice
+    ok = [r for r in table if not r["error"]]
+    # the baselines drive every cell (a 3 kW car falls short of NEDC, and they say so in
+    # energy); the network of an infeasible cell is never trained
+    assert sorted((r["cell"], r["controller"]) for r in ok) == sorted(
+        [(c, k) for c in "0123" for k in ("dp", "rule")] + [("0", "nn"), ("2", "nn")])
+    failed = [r for r in table if r["error"]]
+    assert sorted((r["cell"], r["controller"]) for r in failed) == [("1", "nn"), ("3", "nn")]
+    assert all("cannot drive its training cycle" in r["error"] for r in failed), failed
+    for r in ok:
+        assert float(r["energy_kwh"]) > 0 and r["route"] == "nedc"
+        if r["controller"] == "nn":
+            assert float(r["gap_to_dp_pct"]) >= -1e-9 and r["saving_vs"] == "rule"
+    summary = (out / "summary.md").read_text()
+    assert "cannot drive its training cycle" in summary and "| nedc |" in summary
+    assert (out / "saving.png").stat().st_size > 0 and (out / "gap.png").stat().st_size > 0
+    # a second run of the same sweep: every unit stored, nothing trained, Ray not needed
+    before = (out / "results.csv").read_text()
+    t0 = time.monotonic()
+    r = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=120)
+    took = time.monotonic() - t0
+    assert r.returncode == 1 and "0 run now" in r.stdout, r.stdout + r.stderr
+    assert (out / "results.csv").read_text() == before
+    print(f"killed worker {killed}; second run {took:.1f} s")
