@@ -8,13 +8,19 @@ prints the two wall times and their ratio, and splices them into docs/sweeps.md.
 from __future__ import annotations
 
 import argparse
+import json
 import os
-import re
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+
+def _unit_seconds(out: Path) -> float:
+    """The units' own time (each record's `seconds`): what the wall time is compared with."""
+    return sum(json.loads(f.read_text()).get("seconds", 0.0)
+               for f in out.glob("*/*.json"))
 
 
 def _run(sweep: Path, out: Path, extra: list[str]) -> float:
@@ -37,19 +43,21 @@ def main() -> int:
     sweep = Path(args.sweep)
     with tempfile.TemporaryDirectory(prefix="sweep-speedup.") as tmp:
         serial = _run(sweep, Path(tmp) / "serial", ["--num-cpus", "1"])
+        serial_units = _unit_seconds(Path(tmp) / "serial")
         parallel = _run(sweep, Path(tmp) / "parallel", [])
+        parallel_units = _unit_seconds(Path(tmp) / "parallel")
     cores = os.cpu_count()
     text = (f"`{sweep}` on this machine ({cores} cores), measured in one run of "
             f"`scripts/sweep_speedup.py`: {serial:.0f} s with `--num-cpus 1` (the units one "
             f"after another), {parallel:.0f} s on every core: **{parallel / serial:.2f}x** the "
-            f"serial time (each run includes starting its local Ray).")
+            f"serial time (each run includes starting its local Ray). The units themselves "
+            f"took {serial_units:.0f} s in all one after another and {parallel_units:.0f} s "
+            f"two at a time: what two at once cost each other on this machine's cores.")
     print(text)
     if args.docs:
-        page = Path(args.docs) / "sweeps.md"
-        body = page.read_text()
-        body = re.sub(r"(<!-- sweep-speedup:begin -->\n).*?(\n<!-- sweep-speedup:end -->)",
-                      lambda m: m.group(1) + text + m.group(2), body, flags=re.S)
-        page.write_text(body)
+        from ecogear.report import splice_docs
+
+        splice_docs(Path(args.docs), text + "\n", "sweep-speedup")
     return 0
 
 

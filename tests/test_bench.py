@@ -5,6 +5,7 @@ import json
 import math
 import re
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -30,10 +31,97 @@ def bench(trained_model, host, arm, aarch64, cortex_m7, dp_builds, tmp_path_fact
         (work / f"c_{TARGETS[target].key}").symlink_to(gen, target_is_directory=True)
         (work / f"dp_{TARGETS[target].key}").symlink_to(dp_builds[target],
                                                         target_is_directory=True)
+    # the gate on the committed baseline (the suite's short training has the main job's
+    # network shape, and the counts do not depend on the weights)
     r = run_cli("ecogear-bench", "--model", str(trained_model), "--work", str(work),
-                "--json", str(tmp / "bench.json"), "--markdown", str(tmp / "bench.md"))
+                "--json", str(tmp / "bench.json"), "--markdown", str(tmp / "bench.md"),
+                "--baseline", str(BASELINE), "--write-baseline", str(tmp / "baseline.json"))
     assert r.returncode == 0, r.stderr
     return tmp, json.loads((tmp / "bench.json").read_text()), r.stdout
+
+
+BASELINE = Path(__file__).resolve().parents[1] / "benchmarks" / "baseline.json"
+
+
+def test_the_gate_passes_on_the_committed_baseline_and_fails_a_moved_maximum(bench):
+    """CI's gate: every routine's maximum over every window within 2 % of the committed
+    baseline and its stack within budget; a maximum moved by 3 %, a budget below the stack
+    and another network shape each fail with a line naming the figure."""
+    from ecogear.bench.gate import violations
+    from ecogear.nn.manifest import read_manifest
+
+    tmp, res, out = bench
+    assert f"within {BASELINE}" in out
+    written = json.loads((tmp / "baseline.json").read_text())
+    committed = json.loads(BASELINE.read_text())
+    assert written["methods"].keys() == committed["methods"].keys() == set(CROSS_METHODS)
+    manifest = read_manifest(res["model_dir"])
+    assert violations(res, manifest, committed, "b") == []
+    moved = json.loads(BASELINE.read_text())
+    moved["methods"]["c_arm"]["every_window_max"] = round(
+        res["methods"]["c_arm"]["every_window"]["max"] / 1.03)
+    moved["methods"]["dp_cortex_m7"]["stack_budget_bytes"] = 64
+    bad = violations(res, manifest, moved, "b.json")
+    assert len(bad) == 2, bad
+    assert bad[0].startswith("b.json: c_arm: maximum instructions per call over every window")
+    assert "(+3.0" in bad[0] and "more than 2 %" in bad[0]
+    assert "dp_cortex_m7: worst-case stack" in bad[1] and "budget of 64 B" in bad[1]
+    other = {**committed, "shape": "horizon 8, 12 gears, hidden [64, 64], grade read"}
+    assert "a baseline for horizon 8, 12 gears" in violations(res, manifest, other, "b")[0]
+
+
+def test_the_gate_fails_the_cli_with_one_line_per_figure(bench, tmp_path):
+    tmp, res, _ = bench
+    moved = json.loads(BASELINE.read_text())
+    for k in moved["methods"]:
+        moved["methods"][k]["every_window_max"] *= 2
+    (tmp_path / "moved.json").write_text(json.dumps(moved))
+    r = run_cli("ecogear-bench", "--model", res["model_dir"], "--work", str(tmp / "work"),
+                "--target", "arm", "--baseline", str(tmp_path / "moved.json"))
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    # the arm routines are measured and fail, the other targets were not measured
+    assert len(lines) == 6 and all(ln.startswith("ecogear-bench: ") for ln in lines), lines
+    assert sum("-50.00 %" in ln for ln in lines) == 2
+    assert sum("not measured in this run" in ln for ln in lines) == 4
+    r = run_cli("ecogear-bench", "--model", res["model_dir"], "--baseline",
+                str(tmp_path / "none.json"))
+    assert r.returncode == 2 and "none.json: baseline not found" in r.stderr
+
+
+def _single_step_per_window(exe, lib, target: str, calls: int):
+    """The brief's method, one exec-log line per instruction (-singlestep), split at each
+    entry of ecogear_step: the reference qemu_per_window's block counting must equal."""
+    import numpy as np
+
+    from ecogear.bench import native
+
+    lo, hi, entry = native.controller_text_range(exe, lib, "ecogear", target)
+    width = 16 if target == "aarch64" else 8
+    marker = f"/{entry:0{width}x}/".encode()
+    per, n = [], -1
+    for line in native._trace(exe, [str(calls), "--count-only"], target,
+                              f"0x{lo:x}..0x{hi - 1:x}"):
+        if marker in line:
+            if n >= 0:
+                per.append(n)
+            n = 0
+        n += 1
+    per.append(n)
+    return np.array(per)
+
+
+@pytest.mark.parametrize("key", CROSS_METHODS)
+def test_block_counting_equals_single_stepping(bench, key):
+    from ecogear.bench.native import qemu_per_window
+
+    tmp, _, _ = bench
+    target = key.split("_", 1)[1].replace("_", "-")
+    build = tmp / "work" / key / "build"
+    exe, lib = build / "ecogear_bench", build / "libecogear_controller.a"
+    want = _single_step_per_window(exe, lib, target, 64)
+    got = qemu_per_window(exe, lib, "ecogear", 64, target)
+    assert list(got) == list(want)
 
 
 def test_bench_json_has_every_method(bench):
@@ -95,8 +183,11 @@ def test_cross_counts_agree_and_barely_vary_across_windows(bench, key):
     assert 0 <= a["instructions_per_call"] - per_window["mean"] < 60, a
     if key.startswith("c_"):
         # no data-dependent loops: the spread comes from the shield's branches only
-        # measured 0.64 % over every window of the 3 cycles: 1.5 % leaves room for a branch
+        # measured 0.64 % over the benchmark's windows and 0.64 % (arm), 0.41 % (aarch64),
+        # 0.24 % (cortex-m7) over every window of the 3 cycles: 1.5 % leaves room for a branch
         assert per_window["max"] <= 1.015 * per_window["min"], per_window
+        every = a["every_window"]
+        assert every["max"] <= 1.015 * every["min"], every
         assert a["text_rodata_bytes"] <= 32 * 1024
         # the check reads every weight byte (4 bits a time: about 12 instructions a byte)
         weights = _weight_bytes(bench[0] / "work" / key / "build", key.split("_", 1)[1])
@@ -107,6 +198,10 @@ def test_cross_counts_agree_and_barely_vary_across_windows(bench, key):
         assert per_window["max"] <= 1.15 * per_window["min"], per_window
         assert a["text_rodata_bytes"] <= 4 * 1024  # no weights
         assert 0 < a["integrity_instructions_per_check"] < 100  # no arrays to check
+    every = a["every_window"]
+    assert every["windows"] == 1180 + 1800 + 1369  # nedc, wltc3b, udds: every step
+    assert every["min"] <= every["median"] <= every["max"]
+    assert every["max_at"]["cycle"] in ("nedc", "wltc3b", "udds")
     assert a["data_bss_bytes"] <= 1024
     assert 0 < a["max_stack_bytes"] <= 1024
     assert a["ram_bytes"] == a["data_bss_bytes"] + a["max_stack_bytes"] <= 4 * 1024

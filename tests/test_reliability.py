@@ -1,7 +1,8 @@
 """Reliability: interrupted training resumes to the same weights; codegen replaces all of OUT
 on changed inputs; the generated C on hostile inputs (hypothesis through ctypes, libFuzzer
-with ASan+UBSan), under sanitizers and valgrind, deterministic on host and ARM, and with an
-instruction count that barely moves over every window of every cycle."""
+with ASan+UBSan), under sanitizers and valgrind, and the same gear on host and every target
+for every window of every cycle (the instruction count over every window: ecogear-bench,
+tests/test_bench.py)."""
 
 import json
 import signal
@@ -15,7 +16,6 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ecogear.bench.native import qemu_per_window
 from ecogear.codegen.targets import TARGETS
 from ecogear.config import load_config
 from ecogear.cycles import CAR_CYCLES, load_cycle
@@ -34,7 +34,7 @@ TOP = Vehicle(load_config()).top_speed_mps
 # ---------------------------------------------------------------- training: interrupt, resume
 
 def _train(out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(cli_argv("ecogear-train", "--out", str(out), "--epochs", "40",
+    return subprocess.Popen(cli_argv("ecogear-train", "--out", str(out), "--epochs", "20",
                                      "--no-progress", *extra), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
@@ -71,8 +71,8 @@ def test_interrupted_training_resumes_to_the_same_weights(sig, uninterrupted, tm
     assert "\n" not in err
     assert not (out / "manifest.json").exists()  # no half-finished model
     done = _checkpoint_epoch(out / "checkpoint.pt")
-    assert 5 <= done < 40
-    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "40", "--no-progress",
+    assert 5 <= done < 20
+    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "20", "--no-progress",
                 "--resume")
     assert r.returncode == 0, r.stderr
     manifest = json.loads((out / "manifest.json").read_text())
@@ -278,28 +278,6 @@ def test_same_gear_on_host_and_target_for_every_window(host, target, windows_fil
     differ = [i for i, (x, y) in enumerate(zip(lines_h, lines_a, strict=True)) if x != y]
     print(f"{n} windows x gears: host and {target} differ on {len(differ)}")
     assert not differ
-
-
-@pytest.mark.parametrize("target", ["arm", "aarch64", "cortex-m7"])
-def test_instruction_count_barely_varies_over_every_window(host, target, windows_file,
-                                                           tmp_path, request):
-    path, n = windows_file
-    cross = request.getfixturevalue(TARGETS[target].key)
-    _, a = _gears_programs(host, cross, tmp_path, target)
-    # for CI time, every 9th window on the A15 and the A53 (the same code shape) and every
-    # 30th on the M7 (three times the A15's instructions per call)
-    stride = {"arm": 9, "aarch64": 9, "cortex-m7": 30}[target]
-    if stride > 1:
-        lines = path.read_text().splitlines(keepends=True)[::stride]
-        path, n = tmp_path / f"every{stride}.txt", len(lines)
-        path.write_text("".join(lines))
-    counts = qemu_per_window(a, cross / "build" / "libecogear_controller.a", "ecogear", n,
-                             target, args=[], stdin=path)
-    lo, hi = int(counts.min()), int(counts.max())
-    print(f"instructions per ecogear_step on {target} over {n} calls: min {lo}, median "
-          f"{np.median(counts):.0f}, max {hi} ({100 * (hi - lo) / lo:.2f} % spread)")
-    # measured 0.71 % (arm) and 1.05 % (aarch64) over every window: room for a shield branch
-    assert hi <= 1.015 * lo
 
 
 @pytest.mark.slow

@@ -173,3 +173,11 @@ def test_a_sweep_on_a_ray_head_survives_a_killed_worker_and_resumes(ray_head, tm
     assert r.returncode == 1 and "0 run now" in r.stdout, r.stdout + r.stderr
     assert (out / "results.csv").read_text() == before
     print(f"killed worker {killed}; second run {took:.1f} s")
+
+
+@pytest.mark.parametrize("path", sorted(
+    p for p in (Path(__file__).resolve().parents[1] / "examples").rglob("*.toml")
+    if "sweep" in p.name or p.parent.name == "seeds"), ids=lambda p: p.stem)
+def test_the_bundled_sweep_files_are_valid(path):
+    spec = load_sweep(path)
+    assert spec.cells and spec.seeds and spec.cycles

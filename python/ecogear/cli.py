@@ -270,6 +270,13 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
                    help="where the builds go (default: a temporary folder)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--markdown", metavar="PATH", help="write the table as Markdown")
+    p.add_argument("--baseline", metavar="FILE",
+                   help="fail (exit 1, a line per figure) if a routine's maximum instructions "
+                        "over every window moved by more than the file's tolerance (2 %%) or "
+                        "its stack exceeds its budget (benchmarks/baseline.json; gear-only)")
+    p.add_argument("--write-baseline", metavar="FILE",
+                   help="write this run's maxima and stacks as a baseline (a deliberate "
+                        "change: commit it with the reason)")
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -286,6 +293,13 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
 
         problem = of_manifest(manifest)
         run_bench, format_bench = problem.bench, problem.bench_table
+        if (args.baseline or args.write_baseline) and problem.kind != "gearshift":
+            raise EcogearError("--baseline, --write-baseline: only for a gear-only model (the "
+                               "eco-drive routine's counts are on its benchmark page)")
+        if args.baseline:
+            from .bench.gate import read_baseline
+
+            baseline = read_baseline(Path(args.baseline))  # a bad file fails before the run
 
         def log(msg: str) -> None:
             print(f"== {msg}", flush=True)
@@ -308,6 +322,20 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
             write_json(args.json, res)
         if args.markdown:
             write_text(args.markdown, format_bench(res, markdown=True))
+        if args.write_baseline:
+            from .bench.gate import baseline_of
+
+            write_json(args.write_baseline, baseline_of(res, manifest))
+        if args.baseline:
+            from .bench.gate import violations
+
+            bad = violations(res, manifest, baseline, args.baseline)
+            for line in bad:
+                print(f"ecogear-bench: {line}", file=sys.stderr)
+            if bad:
+                return 1
+            print(f"ecogear-bench: within {args.baseline} (every maximum within "
+                  f"{baseline['tolerance_pct']:g} %, every stack within its budget)")
         return 0
 
     return _run("ecogear-bench", body)

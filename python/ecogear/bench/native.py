@@ -154,25 +154,72 @@ def controller_text_range(bench_exe: Path, lib: Path, prefix: str, target: str =
     return (min(s[0] for s in placed) & ~1, max(s[0] + s[1] for s in placed), entry[0] & ~1)
 
 
+def _instruction_starts(exe: Path, lo: int, hi: int, target: str) -> np.ndarray:
+    """The sorted addresses of every instruction in [lo, hi) of exe, as the target's own
+    objdump decodes them (qemu's in_asm disassembler misreads some NEON encodings, so its
+    listing only gives each block's byte range)."""
+    out = _run([TARGETS[target].tools + "objdump", "-d", f"--start-address=0x{lo:x}",
+                f"--stop-address=0x{hi:x}", str(exe)]).stdout
+    return np.array(sorted(int(m.group(1), 16)
+                           for m in re.finditer(r"^\s+([0-9a-f]+):\t[0-9a-f]", out, re.M)))
+
+
+_IN_ASM = re.compile(rb"^0x([0-9a-f]+):\s+((?:[0-9a-f]{2,8} ?)+?)\s{2}", re.M)
+
+
 def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int, target: str = "arm",
                     args: list[str] | None = None, stdin: Path | None = None,
                     step: str | None = None) -> np.ndarray:
     """Instructions executed inside the controller for each of `calls` consecutive calls of
-    a static program for the target linking it (by default the benchmark: window i % W):
-    the exec log is filtered to the controller's code and split at each entry of
-    PREFIX_step."""
+    a static program for the target linking it (by default the benchmark: window i % W),
+    split at each entry of PREFIX_step. qemu logs every translated block of the controller's
+    code (in_asm: its byte range) and every execution of one (exec, nochain); a block's
+    instruction count comes from objdump's decoding of that range. The same counts as
+    single-stepping (-singlestep -d exec,nochain, one line per instruction; checked in
+    tests/test_bench.py), about ten times faster."""
     lo, hi, entry = controller_text_range(bench_exe, lib, prefix, target, step)
+    starts = _instruction_starts(bench_exe, lo, hi, target)
     args = [str(calls), "--count-only"] if args is None else args
-    width = 16 if TARGETS[target].processor == "aarch64" else 8  # qemu's PC field
-    marker = f"/{entry:0{width}x}/".encode()
+    t = TARGETS[target]
+    with tempfile.TemporaryDirectory() as tmp, \
+            (open(stdin, "rb") if stdin is not None
+             else contextlib.nullcontext(subprocess.DEVNULL)) as src:
+        log = Path(tmp) / "exec.log"
+        cmd = t.command(str(bench_exe), args, ["-d", "in_asm,exec,nochain", "-dfilter",
+                                               f"0x{lo:x}..0x{hi - 1:x}", "-D", str(log)])
+        try:
+            r = subprocess.run(cmd, stdin=src, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, timeout=EMULATOR_TIMEOUT_S)
+        except FileNotFoundError:
+            raise EcogearError(f"{t.emulator[0]}: not installed (see README set-up)") from None
+        except subprocess.TimeoutExpired:
+            raise EcogearError(f"{t.emulator[0]} {bench_exe}: no exit after "
+                               f"{EMULATOR_TIMEOUT_S:g} s (hung, killed)") from None
+        if r.returncode != 0:
+            raise EcogearError(f"{t.emulator[0]} {bench_exe} failed ({r.returncode}): "
+                               f"{r.stderr.decode().strip()[-300:]}")
+        data = log.read_bytes()
+    # each translated block: from its first listed address to the end of its last
+    # instruction (the hex bytes qemu prints with it)
+    size: dict[int, int] = {}
+    for block in data.split(b"\nIN:")[1:]:
+        lines = _IN_ASM.findall(block)
+        if not lines:
+            continue
+        first = int(lines[0][0], 16)
+        last, code = lines[-1]
+        end = int(last, 16) + len(code.replace(b" ", b"")) // 2
+        size[first] = int(np.searchsorted(starts, end) - np.searchsorted(starts, first))
+    pcs = [int(m, 16) for m in re.findall(rb"Trace [^\[]*\[[0-9a-f]+/([0-9a-f]+)/", data)]
     per_call: list[int] = []
     n = -1
-    for line in _trace(bench_exe, args, target, f"0x{lo:x}..0x{hi - 1:x}", stdin):
-        if marker in line:
+    for pc in pcs:
+        if pc == entry:
             if n >= 0:
                 per_call.append(n)
             n = 0
-        n += 1
+        if n >= 0:
+            n += size[pc]
     if n > 0:
         per_call.append(n)
     if len(per_call) != calls:

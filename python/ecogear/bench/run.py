@@ -24,7 +24,7 @@ from ..paper import bench_figures
 from ..problem import CycleProblem, costs_from
 from ..vehicle import Vehicle
 from . import methods, native
-from .windows import bench_windows
+from .windows import bench_windows, every_window
 
 
 def _cpu() -> str:
@@ -37,9 +37,24 @@ def _cpu() -> str:
     return platform.processor() or "unknown"
 
 
-def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str) -> dict:
+def every_window_entry(build: Path, prefix: str, target: str, step: str, records: Path,
+                       labels: list[tuple[str, int]]) -> dict:
+    """The routine's instructions on every record of `records` (the benchmark's --replay):
+    their minimum, median and maximum, and where the maximum is."""
+    per = native.qemu_per_window(build / f"{prefix}_bench", build / f"lib{prefix}_controller.a",
+                                 prefix, len(labels), target, ["--count-only", "--replay"],
+                                 records, step)
+    worst = int(np.argmax(per))
+    return {"windows": len(labels), "cycles": list(dict.fromkeys(c for c, _ in labels)),
+            "min": int(per.min()), "median": float(np.median(per)), "max": int(per.max()),
+            "max_at": {"cycle": labels[worst][0], "step": labels[worst][1]}}
+
+
+def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str,
+                every: tuple[Path, list[tuple[str, int]]] | None = None) -> dict:
     """One routine on one cross target: executed instructions per call (whole benchmark
-    program, differenced), per window inside the controller, section sizes and stack."""
+    program, differenced), per window inside the controller (the benchmark's, and with
+    `every` = (records, labels) every window of whole cycles), section sizes and stack."""
     t = TARGETS[target]
     lib = build / f"lib{prefix}_controller.a"
     per_window = native.qemu_per_window(build / f"{prefix}_bench", lib, prefix, windows, target,
@@ -62,7 +77,9 @@ def cross_entry(build: Path, prefix: str, target: str, windows: int, step: str) 
         "max_stack_bytes": stack["step_path_bytes"], "stack_frames": stack["frames"],
         "target": t.description, "emulator": " ".join(t.emulator),
         "ram_bytes": sections["data"] + sections["bss"] + stack["step_path_bytes"],
-        "compiler": f"{t.cc}, -O2 {t.flags}"}
+        "compiler": f"{t.cc}, -O2 {t.flags}",
+        **({"every_window": every_window_entry(build, prefix, target, step, *every)}
+           if every else {})}
 
 
 def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
@@ -100,11 +117,25 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
             builds[controller, target] = out / "build"
     host = builds["nn", "host"]
 
+    use_grade = bool(manifest["network"]["use_grade"])
+    step = native.step_symbol(prefix, use_grade)
+    # every window of every cycle the model belongs to, and of the benchmark's cycles
+    every_names = list(dict.fromkeys([cfg.cycle_path(c) for c in (*cfg.training.cycles,
+                                                                   cfg.training.validation_cycle)]
+                                     + windows))
+    every = {}
+    for controller, graded in (("nn", use_grade), ("dp", False)):  # the DP's bench: flat
+        text, labels = every_window(cfg, vehicle, graded, every_names)
+        (work / f"every_window_{controller}.txt").write_text(text)
+        every[controller] = (work / f"every_window_{controller}.txt", labels)
+    every_cycles = list(dict.fromkeys(c for c, _ in every["nn"][1]))
     res: dict = {"machine": {"cpu": _cpu(), "platform": platform.platform(),
                              "python": platform.python_version(), "casadi": casadi.__version__,
                              "cores": os.cpu_count()},
+                 "model_dir": str(model_dir), "weights_sha256": manifest["weights_sha256"],
                  "windows": int(len(speed)), "window_cycles": windows,
-                 "targets": list(targets), "methods": {}}
+                 "targets": list(targets), "every_window_cycles": every_cycles,
+                 "every_window_records": len(every["nn"][1]), "methods": {}}
     m = res["methods"]
     log("c_host: generated benchmark (warm, cold) and callgrind")
     t = native.host_timing(host / f"{prefix}_bench")
@@ -121,14 +152,15 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
                  "batch": t["batch"], "batches": t["batches"],
                  "x86_instructions_per_call": native.callgrind_per_call(
                      dp_host / f"{prefix}_bench")}
-    step = native.step_symbol(prefix, bool(manifest["network"]["use_grade"]))
     for target in targets:
         log(f"c_{target}, dp_{target}: instructions per call under "
-            f"{' '.join(TARGETS[target].emulator)}, sizes, stack")
+            f"{' '.join(TARGETS[target].emulator)} (the benchmark's windows and every window "
+            f"of {', '.join(every_cycles)}), sizes, stack")
         key = TARGETS[target].key
-        m[f"c_{key}"] = cross_entry(builds["nn", target], prefix, target, len(speed), step)
+        m[f"c_{key}"] = cross_entry(builds["nn", target], prefix, target, len(speed), step,
+                                    every["nn"])
         m[f"dp_{key}"] = cross_entry(builds["dp", target], prefix, target, len(speed),
-                                     f"{prefix}_step")
+                                     f"{prefix}_step", every["dp"])
 
     x = window_features(speed, accel, gears, net.spec)
     log(f"ctypes ({n['ctypes']} calls)")

@@ -67,8 +67,15 @@ def format_bench(res: dict, markdown: bool = False) -> str:
                 f"{key}: {a['instructions_per_call']:,.0f} executed instructions per "
                 f"call of the benchmark program (two call counts differenced); inside the "
                 f"routine {cw['min']:,}-{cw['max']:,} (median {cw['median']:,.0f}) over the "
-                f"{cw['windows']} windows; .text+.rodata {a['text_rodata_bytes']:,} B, "
-                f".data+.bss {a['data_bss_bytes']:,} B, stack {a['max_stack_bytes']:,} B.")
+                f"{cw['windows']} windows"
+                + (f", {a['every_window']['min']:,}-{a['every_window']['max']:,} over every "
+                   f"one of {a['every_window']['windows']:,} (the maximum at "
+                   f"{a['every_window']['max_at']['cycle']} step "
+                   f"{a['every_window']['max_at']['step']})" if "every_window" in a else "")
+                + f"; .text+.rodata {a['text_rodata_bytes']:,} B, "
+                f".data+.bss {a['data_bss_bytes']:,} B, stack {a['max_stack_bytes']:,} B"
+                + (f"; integrity check {a['integrity_instructions_per_check']:,.0f}"
+                   if "integrity_instructions_per_check" in a else "") + ".")
     lines.append(
         f"dp_c: the exact MPC routine (vehicle table and DP, double precision), "
         f"{m['dp_c']['x86_instructions_per_call']:,.0f} x86-64 instructions per call.")

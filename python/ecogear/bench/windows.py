@@ -33,3 +33,35 @@ def bench_windows(problems: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     methods the same ones."""
     sp, ac, _, _ = sample_windows(problems, BENCH_WINDOWS, 2)
     return sp, ac, np.arange(len(sp)) % problems[0].vehicle.num_gears
+
+
+def hex_floats(a) -> str:
+    """float32 values as the hex bit patterns the C programs read (exact)."""
+    return " ".join(f"{v:08x}" for v in np.asarray(a, np.float32).view(np.uint32))
+
+
+def every_window(cfg, vehicle, use_grade: bool,
+                 cycles: list[str]) -> tuple[str, list[tuple[str, int]]]:
+    """Every window of `cycles`, each with the gear the exact MPC is in there when it drives
+    the cycle in closed loop: the benchmark's --replay records (bench.c.j2) and, per record,
+    (cycle, step)."""
+    from ..controllers import DPController
+    from ..cycles import load_cycle
+    from ..problem import CycleProblem, costs_from
+    from ..sim import simulate
+
+    costs = costs_from(cfg)
+    lines, labels = [], []
+    for name in cycles:
+        p = CycleProblem(load_cycle(name, cfg.problem.dt_s, vehicle), vehicle,
+                         cfg.problem.horizon)
+        gears = simulate(p, DPController(costs), costs).gears
+        before = np.concatenate([[0], gears[:-1]])  # the gear when step t is decided
+        for t in range(p.num_steps):
+            w = p.window(t)
+            rec = f"{int(before[t])} {hex_floats(w.speed_mps)} {hex_floats(w.accel_mps2)}"
+            if use_grade:
+                rec += f" {hex_floats(w.grade)}"
+            lines.append(rec + "\n")
+            labels.append((p.cycle.name, t))
+    return "".join(lines), labels

@@ -118,7 +118,8 @@ def _bench(s: EcoSetup) -> dict:
             "bench_desc": "along cruise control's trajectory on the config's routes (each with "
                           "its gear)",
             "bench_calls": "ecodrive_bench_windows.c.j2", "bench_step": "ecodrive_bench_step.c.j2",
-            "bench_count": "ecodrive_bench_count.c.j2"}
+            "bench_count": "ecodrive_bench_count.c.j2",
+            "bench_replay": "ecodrive_bench_replay.c.j2"}
 
 
 def _ecu(s: EcoSetup) -> dict:

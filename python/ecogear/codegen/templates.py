@@ -59,6 +59,7 @@ def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
     ctx.setdefault("bench_calls", "bench_nn_windows.c.j2")
     ctx.setdefault("bench_step", "bench_nn_step.c.j2")
     ctx.setdefault("bench_count", "bench_nn_count.c.j2")
+    ctx.setdefault("bench_replay", "bench_nn_replay.c.j2")
     ctx.setdefault("bench_desc", "taken from the bundled cycles\n * (the same windows "
                    "ecogear-bench feeds the other methods), window w with current gear "
                    f"w % {ctx['G']}")

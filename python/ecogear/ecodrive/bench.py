@@ -16,6 +16,7 @@ import torch
 
 from ..bench import native
 from ..bench.run import _cpu, cross_entry
+from ..bench.windows import hex_floats
 from ..codegen.generate import generate
 from ..codegen.targets import CROSS, TARGETS
 from ..cycles import KMH
@@ -57,10 +58,19 @@ def run_eco_bench(model_dir: Path, work: Path, log: Callable[[str], None] = prin
     m["c_host"] = {"ns_per_call": t["ns_per_call"], "cold_ns_per_call": t["cold_ns_per_call"],
                    "x86_instructions_per_call": native.callgrind_per_call(
                        builds["host"] / f"{prefix}_bench")}
+    # every point of every route where the routine has authority, along cruise control's
+    # trajectory (its --replay records: gear, speed now, grades, limits)
+    every = _states(s, 10**9, 11)
+    records = work / "every_window.txt"
+    records.write_text("".join(f"{w[3]} {hex_floats([w[2]])} {hex_floats(w[0])} "
+                               f"{hex_floats(w[1])}\n" for w in every))
+    labels = [("routes", i) for i in range(len(every))]
     for target in targets:
-        log(f"c_{target}: instructions per call, sizes, stack")
+        log(f"c_{target}: instructions per call (the benchmark's windows and all "
+            f"{len(every):,} points of the routes), sizes, stack")
         m[f"c_{TARGETS[target].key}"] = cross_entry(builds[target], prefix, target,
-                                                     len(windows), f"{prefix}_step")
+                                                     len(windows), f"{prefix}_step",
+                                                     (records, labels))
     e = s.cfg.ecodrive
     v_set = float(np.float32(e.set_speed_kmh * KMH))
     lam = float(np.float32(s.time_weight))
@@ -116,7 +126,8 @@ def _dp(s: EcoSetup, lam: float, v_set: float) -> dict:
 
 def format_eco_bench(res: dict, markdown: bool = False) -> str:
     m = res["methods"]
-    lines = ["| method | per call | instructions per call (whole program / inside, max) | "
+    lines = ["| method | per call | instructions per call (whole program / inside; max over "
+             "every point of the routes) | "
              "flash B | RAM + stack B |", "|---|---|---|---|---|"]
     ns = m["c_host"]["ns_per_call"]["median"]
     lines.append(f"| C, host | {ns / 1e3:.2f} µs | {m['c_host']['x86_instructions_per_call']:,.0f}"
@@ -125,8 +136,9 @@ def format_eco_bench(res: dict, markdown: bool = False) -> str:
         if not key.startswith("c_") or key == "c_host":
             continue
         inside = e["controller_instructions_per_call"]
+        top = e["every_window"]["max"] if "every_window" in e else inside["max"]
         lines.append(f"| C, {e['target'].split(',')[0]} | - | {e['instructions_per_call']:,.0f}"
-                     f" / {inside['median']:,.0f} (max {inside['max']:,}) | "
+                     f" / {inside['median']:,.0f} (max {top:,}) | "
                      f"{e['text_rodata_bytes']:,} | {e['ram_bytes']:,} |")
     lines.append(f"| ctypes (host C) | {m['ctypes']['ns_per_call']['median'] / 1e3:.1f} µs | - "
                  "| - | - |")
