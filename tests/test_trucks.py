@@ -136,24 +136,31 @@ def test_eco_map_cells_hold_the_least_power_gear(truck):
         op = vehicle.operating_points(np.array(v), np.array(v), np.array(f))
         want = np.where(op.feasible, op.power_w, np.inf)
         assert np.array_equal(table.cell(v, f), want)
+    # in closed loop, against a yardstick the schedule does not share: each step's least-
+    # energy allowed gear from the cycle's own energy table (the exact step, not the map's
+    # cell); the map's cells (2 km/h, a force grid) may only tip the choice near a tie
     costs = costs_from(cfg)
     problem = CycleProblem(load_cycle("arb-transient", 1.0, vehicle), vehicle, 8)
     ctrl = EcoMapController(vehicle, table, EcoMapParams(1e-9, 0.0, 1),
                             costs.__class__(0.0, 0))
     r = simulate(problem, ctrl, costs)
-    for t in range(0, problem.num_steps, 7):
-        w = problem.true_window(t)
-        v_mid = 0.5 * (w.speed_mps[0] + max(w.speed_mps[0] + w.accel_mps2[0], 0.0))
-        force = vehicle.wheel_force(np.array(v_mid), np.array(w.accel_mps2[0]),
-                                    np.array(w.grade[0]))
-        p = np.where(w.table.allowed[0], table.cell(v_mid, float(force)), np.inf)
-        if np.isfinite(p).any():
-            assert r.gears[t] == int(np.argmin(p)), t
+    tab = problem.table
+    e = np.where(tab.allowed, tab.energy_j, np.inf)[: problem.num_steps]
+    choice = (tab.allowed[: problem.num_steps].sum(1) > 1) & np.isfinite(e).any(1)
+    best = np.argmin(e, axis=1)
+    agree = r.gears[choice] == best[choice]
+    # where they differ, the map's gear costs little more than the best one
+    idx = np.flatnonzero(choice)[~agree]
+    excess = e[idx, r.gears[idx]] - e[idx, best[idx]]
+    print(f"eco-map vs the least-energy gear: {agree.mean():.3f} of {choice.sum()} steps")
+    assert agree.mean() >= 0.9, agree.mean()
+    assert (excess <= 0.05 * np.abs(e[idx, best[idx]]) + 2e3).all(), excess.max()
 
 
 def test_eco_map_hysteresis_and_debounce(truck):
-    """A large hold time never pays back a shift (the gear stays unless it cannot drive the
-    step: not allowed, or out of reach in its map cell);
+    """A payback time too short to repay any shift (1e-12 s) never shifts for economy (the
+    gear stays unless it cannot drive the step: not allowed, or out of reach in its map
+    cell);
     with persist = k a shift happens only after k calls asking for the same gear."""
     cfg, vehicle = truck
     costs = costs_from(cfg)
