@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .catalog import BUNDLED
 from .errors import EcogearError
 
 # The prefix names C symbols, the A2L's PROJECT and MODULE and the ARXML's packages and
@@ -279,8 +280,6 @@ class Config:
     def cycle_path(self, name: str) -> str:
         """A cycle named in the config: a bundled name as it is, a CSV path relative to the
         config file (as every path in a config is)."""
-        from .cycles import BUNDLED
-
         return name if name in BUNDLED else str(Path(self.base_dir) / name)
 
     def to_dict(self) -> dict[str, Any]:
@@ -496,8 +495,6 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
     if cfg.training.validation_cycle == "":
         raise EcogearError(f"{src}: training.validation_cycle: must name a cycle")
     if check_files:
-        from .cycles import BUNDLED
-
         named = [(f"training.cycles[{i}]", c) for i, c in enumerate(cfg.training.cycles)]
         named.append(("training.validation_cycle", cfg.training.validation_cycle))
         named += [(f"codegen.windows[{i}]", c) for i, c in enumerate(cfg.codegen.windows)]

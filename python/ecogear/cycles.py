@@ -12,13 +12,23 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from .catalog import (  # noqa: F401
+    BUNDLED,
+    CAR_CYCLES,
+    EPA_CRUISE_MPH,
+    EPA_RETURN,
+    ROUTE_FILES,
+    ROUTES,
+    TRACE_FILES,
+)
 from .errors import EcogearError
+from .route import Route, drive, is_route_file, parse_route_csv
+from .trace import Cycle
 
 KMH = 1 / 3.6
 
@@ -44,53 +54,10 @@ _EUDC = [
     ("decel, clutch disengaged", 10, 0), ("idle", 20, 0),
 ]
 
-CAR_CYCLES = ("nedc", "wltc3b", "udds")  # the compact car's (default and paper presets)
-# Bundled time traces (data/cycles) and routes along distance (data/routes, or built here),
-# each with its source and licence in data/cycles/SOURCE.md.
-TRACE_FILES = {"wltc3b": "wltc3b.csv", "udds": "udds.csv", "arb-transient": "arb_transient.csv"}
-ROUTE_FILES = {"regional": "regional.vdri", "longhaul-hills": "longhaul_hills.vdri",
-               "longhaul-traffic": "longhaul_traffic.vdri"}
-# The EPA Phase 2 highway cruise cycles (40 CFR 1037.510): a speed setpoint in mph over the
-# grade profile of 40 CFR 1037 Appendix IV along distance.
-EPA_CRUISE_MPH = {"epa55": 55.0, "epa65": 65.0}
-# The same Appendix IV road driven the other way (its climbs are the descents, up to -5 %),
-# at the 65 mph limit: an eco-drive route the network never trains on.
-EPA_RETURN = {"epa65-return": 65.0}
-ROUTES = (*ROUTE_FILES, *EPA_CRUISE_MPH, *EPA_RETURN)
-BUNDLED = ("nedc", *TRACE_FILES, *ROUTES)
 MPH = 0.44704  # m/s
 MAX_ACCEL_MPS2 = 10.0  # beyond it a cycle (or a recorded prediction) is refused
 MAX_PLAUSIBLE_MPS = 100.0  # 360 km/h: a speed_mps column above it is probably km/h
 MAX_GRADE = 0.5  # rise over run (27 degrees): beyond it a cycle or a C input is refused
-
-
-@dataclass(frozen=True)
-class Cycle:
-    name: str
-    dt_s: float
-    speed_mps: np.ndarray  # samples 0, dt, 2dt, ...
-    grade: np.ndarray  # per step (len(speed) - 1), rise over run
-
-    @property
-    def num_steps(self) -> int:
-        return len(self.speed_mps) - 1
-
-    @property
-    def duration_s(self) -> float:
-        return self.num_steps * self.dt_s
-
-    @property
-    def distance_km(self) -> float:
-        v = self.speed_mps
-        return float(np.sum(0.5 * (v[1:] + v[:-1])) * self.dt_s / 1000.0)
-
-    @property
-    def accel_mps2(self) -> np.ndarray:
-        return np.diff(self.speed_mps) / self.dt_s
-
-    @property
-    def step_speed_mps(self) -> np.ndarray:
-        return self.speed_mps[:-1]
 
 
 def window_index(steps: int, n: int, first: int = 0) -> np.ndarray:
@@ -215,7 +182,6 @@ def epa_grade_profile() -> tuple[np.ndarray, np.ndarray]:
 
 def load_route(spec: str):
     """A bundled route by name, or a route file (VECTO format)."""
-    from .route import Route, parse_route_csv
 
     if spec in EPA_CRUISE_MPH or spec in EPA_RETURN:
         dist, grade = epa_grade_profile()
@@ -233,7 +199,6 @@ _DRIVEN: dict[tuple, Cycle] = {}
 
 def _drive(spec: str, dt: float, vehicle) -> Cycle:
     """A route driven by the config's driver model, once per vehicle and step."""
-    from .route import drive
 
     cfg = vehicle.cfg
     key = (spec, dt, json.dumps([cfg.to_dict()[k] for k in ("vehicle", "motor", "driver")],
@@ -244,7 +209,6 @@ def _drive(spec: str, dt: float, vehicle) -> Cycle:
 
 
 def is_route(spec: str) -> bool:
-    from .route import is_route_file
 
     return spec in ROUTES or (spec not in BUNDLED and is_route_file(Path(spec)))
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from .config import DriverConfig
 from .errors import EcogearError
+from .trace import Cycle
 
 KMH = 1 / 3.6
 # Candidate accelerations per refinement of the capability search (two rounds: the largest
@@ -169,7 +170,6 @@ def _brake_bounds(v0: float, dist: np.ndarray, v_goal: np.ndarray, b: float,
 
 def drive(route: Route, vehicle, driver: DriverConfig, dt: float):
     """The time trace the driver model drives on `route` with `vehicle` (a Cycle)."""
-    from .cycles import Cycle
 
     cap = Capability(vehicle, dt)
     limit = vehicle.top_speed_mps * (1 - 1e-6)
