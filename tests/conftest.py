@@ -1,8 +1,5 @@
-import contextlib
-import shlex
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,94 +9,24 @@ from ecogear.cycles import load_cycle
 from ecogear.problem import CycleProblem, costs_from
 from ecogear.vehicle import Vehicle
 
+# the fast lane's marks and guard, the CLI runners, the tanh sweep's hooks: imported so
+# pytest registers their hooks and fixtures with this conftest (and tests import them here)
+from .fast_lane import (  # noqa: F401
+    SLOW_FIXTURES,
+    _fast_lane_guard,
+    cli_argv,
+    pytest_collection_modifyitems,
+    run_cli,
+    run_main,
+)
+from .tanh_sweep import (  # noqa: F401
+    pytest_collection_finish,
+    pytest_configure,
+    pytest_unconfigure,
+    tanh_sweep_result,
+)
+
 ROOT = Path(__file__).resolve().parents[1]
-
-# Tests that need one of these train a model or build C: they are the slow lane. Develop with
-# `pytest -m "not slow"`; CI runs everything.
-SLOW_FIXTURES = {"trained_model", "host", "arm", "aarch64", "cortex_m7", "decay_model",
-                 "decay_host", "decay_arm", "grade_model", "grade_host", "grade_arm", "bench",
-                 "dp_builds", "dwell_dp", "fmu_out", "arm_cal", "eco_model", "eco_host"}
-
-
-def pytest_collection_modifyitems(config, items):
-    for item in items:
-        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
-            item.add_marker(pytest.mark.slow)
-
-
-# The exhaustive tanh sweep (about 3 min of CPU) runs in a background process from the start
-# of the session, at low priority: most of the suite waits on one subprocess at a time, so
-# a core is often idle. Under pytest-xdist the controller starts it once (before the workers
-# exist, so they inherit where its result goes); without xdist the session does, if it
-# selected the sweep's test. The process writes sweep.json, its log and its exit status.
-_SWEEP_TEST = "test_tanh.py::test_tanh_exhaustive_error_bound"
-_SWEEP_ENV = "ECOGEAR_TANH_SWEEP_DIR"
-_SWEEP = pytest.StashKey[tuple]()
-
-
-def _start_sweep(config) -> None:
-    import os
-    import tempfile
-
-    folder = Path(tempfile.mkdtemp(prefix="ecogear_tanh_"))
-    sweep = shlex.quote(str(ROOT / "tests" / "tanh_exhaustive.py"))
-    script = f"{shlex.quote(sys.executable)} {sweep} sweep.json > log 2>&1; echo $? > rc"
-    # its own process group, so that stopping it stops the sweep under the shell too
-    proc = subprocess.Popen(["sh", "-c", script], cwd=folder, preexec_fn=lambda: os.nice(10),
-                            start_new_session=True)
-    config.stash[_SWEEP] = (proc, folder)
-    os.environ[_SWEEP_ENV] = str(folder)
-
-
-def _xdist_controller(config) -> bool:
-    return bool(getattr(config.option, "numprocesses", None)) and \
-        not hasattr(config, "workerinput")
-
-
-def pytest_configure(config):
-    fast_lane = "not slow" in (config.option.markexpr or "")
-    if _xdist_controller(config) and not fast_lane:
-        _start_sweep(config)
-
-
-def pytest_collection_finish(session):
-    import os
-
-    if os.environ.get(_SWEEP_ENV) or hasattr(session.config, "workerinput"):
-        return  # started by the xdist controller (or a worker without one: none)
-    if any(item.nodeid.endswith(_SWEEP_TEST) for item in session.items):
-        _start_sweep(session.config)
-
-
-def tanh_sweep_result(config) -> dict:
-    """The background sweep's result (waits for it, up to 30 min)."""
-    import json
-    import os
-    import time
-
-    folder = os.environ.get(_SWEEP_ENV)
-    assert folder, "the tanh sweep was not started (see tests/conftest.py)"
-    rc = Path(folder) / "rc"
-    deadline = time.monotonic() + 1800
-    while not (rc.is_file() and rc.read_text().strip()):
-        assert time.monotonic() < deadline, "the tanh sweep did not finish in 30 min"
-        time.sleep(1)
-    log = (Path(folder) / "log").read_text()
-    assert rc.read_text().strip() == "0", log[-3000:]
-    return json.loads((Path(folder) / "sweep.json").read_text())
-
-
-def pytest_unconfigure(config):
-    proc, folder = config.stash.get(_SWEEP, (None, None))
-    if proc is not None:
-        import os
-        import signal
-
-        with contextlib.suppress(ProcessLookupError):  # the shell and the sweep, if running
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        shutil.rmtree(folder, ignore_errors=True)
-
 
 def shared_dir(tmp_path_factory, name: str, make) -> Path:
     """A session fixture's folder, made once per run: under pytest-xdist the first worker
@@ -121,71 +48,6 @@ def shared_dir(tmp_path_factory, name: str, make) -> Path:
             make(out)
             done.touch()
     return out
-
-
-# Programs only the slow lane may start; and a test outside it may not train or build,
-# in process or in a CLI subprocess (run_cli installs the same guard in the child).
-SLOW_PROGRAMS = {"cmake", "qemu-arm", "qemu-aarch64", "qemu-system-arm", "valgrind"}
-_FAST: dict[str, str] = {}  # the running test's id, while it is a fast-lane test
-# Installed in a fast-lane test's CLI child: when ecogear.nn.train, ecogear.ecodrive.train or
-# ecogear.codegen.output is imported (lazily, as the CLI does: importing them up front would
-# cost the child torch's import), its train or build is replaced by an exit naming the test.
-_CHILD_GUARD = """
-import importlib.abc, importlib.machinery, sys
-_STOP = {{"ecogear.nn.train": "train", "ecogear.ecodrive.train": "train",
-         "ecogear.codegen.output": "build"}}
-def _stop(*a, **k):
-    sys.exit("{test} trains or builds: mark it @pytest.mark.slow")
-class _Guard(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name not in _STOP:
-            return None
-        spec = importlib.machinery.PathFinder.find_spec(name, path)
-        run = spec.loader.exec_module
-        def exec_module(module):
-            run(module)
-            setattr(module, _STOP[name], _stop)
-        spec.loader.exec_module = exec_module
-        return spec
-sys.meta_path.insert(0, _Guard())
-"""
-
-
-@pytest.fixture(autouse=True)
-def _fast_lane_guard(request, monkeypatch):
-    """A test not marked slow fails if it trains, builds, or runs qemu or valgrind: the fast
-    lane stays fast by construction."""
-    if request.node.get_closest_marker("slow") is not None:
-        yield
-        return
-    import ecogear.codegen.output as output
-    import ecogear.ecodrive.train as eco_train
-    import ecogear.nn.train as train
-
-    test = request.node.nodeid
-
-    def stop(*args, **kwargs):
-        pytest.fail(f"{test} trains or builds: mark it @pytest.mark.slow")
-
-    monkeypatch.setattr(train, "train", stop)
-    # and what train() itself calls, for a test that imported train before the patch
-    monkeypatch.setattr(train, "_setup", stop)
-    monkeypatch.setattr(eco_train, "train", stop)
-    monkeypatch.setattr(output, "build", stop)
-    for name in ("run", "Popen"):
-        real = getattr(subprocess, name)
-
-        def guarded(cmd, *args, _real=real, **kwargs):
-            argv = cmd if isinstance(cmd, list | tuple) else [cmd]
-            if argv and Path(str(argv[0])).name in SLOW_PROGRAMS:
-                pytest.fail(f"{test} runs {Path(str(argv[0])).name}: mark it "
-                            "@pytest.mark.slow")
-            return _real(cmd, *args, **kwargs)
-
-        monkeypatch.setattr(subprocess, name, guarded)
-    _FAST["test"] = test
-    yield
-    _FAST.clear()
 
 
 @pytest.fixture(scope="session")
@@ -216,43 +78,6 @@ def error_from(path: Path, body: str, load) -> str:
     with pytest.raises(EcogearError) as e:
         load(path)
     return str(e.value)
-
-
-def cli_argv(prog: str, *args: str) -> list[str]:
-    """The command line of a console script on this interpreter (python -c, so it runs the
-    way a user's does, with this checkout's package)."""
-    code = f"import sys; from ecogear.cli import {prog.replace('ecogear-', '')}_main as m; " \
-           "sys.exit(m(sys.argv[1:]))"
-    if _FAST:  # a fast-lane test: the child may not train or build either
-        code = _CHILD_GUARD.format(test=_FAST["test"]) + "\n" + code
-    return [sys.executable, "-c", code, *args]
-
-
-def run_main(prog: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """A console script's entry function (ecogear.cli's PROG_main, what the script calls)
-    in this process, its exit status and output as run_cli gives them: for the many
-    error-path checks, which would otherwise pay a fresh interpreter and torch's import each
-    (run_cli keeps the process-level ones)."""
-    import contextlib
-    import io
-
-    from ecogear import cli
-
-    main = getattr(cli, f"{prog.replace('ecogear-', '')}_main")
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
-            contextlib.chdir(cwd or Path.cwd()):
-        try:
-            code = main(list(args))
-        except SystemExit as e:  # argparse's usage errors
-            code = e.code if isinstance(e.code, int) else 2
-    return subprocess.CompletedProcess([prog, *args], code, out.getvalue(), err.getvalue())
-
-
-def run_cli(*args: str, cwd: Path | None = None, **kwargs) -> subprocess.CompletedProcess:
-    """Runs a console script the way a user does; kwargs go to subprocess.run."""
-    return subprocess.run(cli_argv(*args), capture_output=True, text=True, cwd=cwd,
-                          timeout=1800, **kwargs)
 
 
 @pytest.fixture(scope="session")
