@@ -77,6 +77,16 @@ def test_the_cli_refuses_a_bad_cell_in_one_line_before_any_work(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_the_cli_refuses_an_address_where_no_cluster_listens(tmp_path):
+    path = _sweep(tmp_path, 'seeds = [0]\n')
+    r = run_cli("ecogear-sweep", str(path), "--out", str(tmp_path / "out"), "--address",
+                f"127.0.0.1:{_free_port()}")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "no Ray cluster there" in r.stderr and not (tmp_path / "out").exists()
+    r = run_cli("ecogear-sweep", str(path), "--out", str(tmp_path / "out"), "--address", "head")
+    assert r.returncode == 2 and "expected HOST:PORT" in r.stderr
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -181,3 +191,27 @@ def test_a_sweep_on_a_ray_head_survives_a_killed_worker_and_resumes(ray_head, tm
 def test_the_bundled_sweep_files_are_valid(path):
     spec = load_sweep(path)
     assert spec.cells and spec.seeds and spec.cycles
+
+
+def test_an_eco_drive_sweep_plans_the_problems_own_units(tmp_path):
+    """The sweep does not branch on the problem: an eco-drive base gets its baselines (cruise
+    control, the PCC rule, dp), no preview, and the network's evaluation beside cruise
+    control and dp (its equal trip time, its gap)."""
+    from ecogear.sweep.engine import TRAINED, plan
+
+    quick = Path(__file__).resolve().parents[1] / "examples" / "ecodrive_quick.toml"
+    path = _sweep(tmp_path, f'preset = "truck4"\nconfig = "{quick}"\nseeds = [0, 1]\n'
+                            '[grid]\n"vehicle.mass_kg" = [30000.0, 40000.0]\n')
+    spec = load_sweep(path)
+    assert spec.previews == [None] and spec.baselines == ["cc", "pcc", "dp"]
+    assert spec.cycles == ["epa65"]  # the config's routes
+    units = plan(spec, tmp_path / "out")
+    kinds = [u.kind for u in units]
+    assert kinds == ["train"] * 4 + ["baselines"] * 2 + ["network"] * 4
+    net = [u for u in units if u.kind == "network"]
+    assert all(u.args[3] == ["nn", "cc", "dp"] and u.args[5] is TRAINED for u in net)
+    assert {u.needs.record for u in net} == {u.record for u in units if u.kind == "train"}
+    assert len({u.record for u in units}) == len(units)  # every unit its own digest
+    with pytest.raises(EcogearError, match="previews: the ecodrive problem takes no speed"):
+        load_sweep(_sweep(tmp_path, f'preset = "truck4"\nconfig = "{quick}"\n'
+                                    'previews = ["hold"]\n'))

@@ -372,6 +372,8 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
         if args.address and args.num_cpus:
             raise EcogearError("--num-cpus: only for a local Ray (the cluster has its own)")
         spec = load_sweep(args.sweep)  # every cell validated before any work
+        if args.address:
+            engine.check_address(args.address)
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise EcogearError(f"--out: {out} exists and is not a folder")

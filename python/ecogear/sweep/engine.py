@@ -102,6 +102,22 @@ def _ray_env() -> None:
     os.environ.setdefault("RAY_AUTH_MODE", "token")
 
 
+def check_address(address: str) -> None:
+    """A clear line at once if nothing listens at HOST:PORT (Ray itself retries for minutes)."""
+    import socket
+
+    if "://" in address:  # ray:// (Ray Client) and the like: Ray's own checks
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise EcogearError(f"--address {address}: expected HOST:PORT (a Ray head's GCS port)")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as e:
+        raise EcogearError(f"--address {address}: no Ray cluster there ({e.strerror or e})") \
+            from None
+
+
 def run(todo: list[Unit], address: str | None, num_cpus: int | None,
         progress: Callable[[Unit], None]) -> None:
     """Runs the units not yet done on Ray, calling progress(unit) as each finishes; every
@@ -117,6 +133,7 @@ def run(todo: list[Unit], address: str | None, num_cpus: int | None,
 
     try:
         if address:
+            check_address(address)
             ray.init(address=address, log_to_driver=False, logging_level="ERROR")
         else:
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
