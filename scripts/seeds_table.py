@@ -52,7 +52,8 @@ def main() -> int:
         summary.append(f"{NAMES[preset]}: median {min(meds):+.2f} to {max(meds):+.2f} %, worst "
                        f"seed {w:+.2f} % ({where}; target {target:g} %)")
     table = "\n".join(rows) + "\n"
-    line = ("Over training seeds 0-4, the network's gap to the exact MPC per cycle: "
+    line = ("Over training seeds 0-4 (`ecogear-sweep examples/seeds/PRESET.toml`, "
+            "`scripts/seeds_table.py`), the network's gap to the exact MPC per cycle: "
             + "; ".join(summary) + ".\n")
     print(table + "\n" + line)
     from ecogear.report import splice_docs, splice_readme
