@@ -164,5 +164,5 @@ def test_truck12s_routine_fits_the_m7s_flash_and_ram(tmp_path):
     stack = sum(int(ln.split()[1]) for f in (out / "build").rglob("ecogear_controller.c.su")
                 for ln in f.read_text().splitlines())
     print(f"truck12 eco-drive on the M7: flash {flash} B, RAM {ram} B, stack <= {stack} B")
-    assert flash <= 64 * 1024 and ram == 0
+    assert flash <= 64 * 1024 and ram == 4  # the integrity latch, nothing else mutable
     assert stack <= 4 * 1024

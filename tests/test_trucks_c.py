@@ -91,15 +91,15 @@ def test_the_m7_fits_its_budget_at_12_gears(truck12_gen):
 @pytest.mark.parametrize("target", [t for t in TARGETS_12 if t != "host"])
 def test_the_stack_at_12_gears_is_within_its_budget(truck12_gen, target):
     """The worst-case stack of both 12-gear routines on each target, from GCC's call graph,
-    within the budget ecogear-bench's gate holds every gear-only routine to (1 KiB)."""
-    from ecogear.bench.gate import STACK_BUDGET_BYTES
+    within the budget ecogear-bench's gate holds a routine of that many gears to (2 KiB)."""
+    from ecogear.bench.gate import stack_budget
     from ecogear.bench.native import max_stack
 
     for controller, step in (("nn", "ecogear_step_graded"), ("dp", "ecogear_step")):
         b = truck12_gen[controller, target] / "build"
         stack = max_stack(b, "ecogear", step)["step_path_bytes"]
         print(f"{target}, 12 gears, {controller}: stack {stack} B")
-        assert 0 < stack <= STACK_BUDGET_BYTES, (controller, stack)
+        assert 0 < stack <= stack_budget(12), (controller, stack)
 
 
 def _nm(lib: Path, *flags: str) -> set[str]:

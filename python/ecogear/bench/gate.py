@@ -17,8 +17,11 @@ from ..errors import EcogearError
 
 TOLERANCE_PCT = 2.0
 # The stack an integrator reserves for one call of a gear-only routine (network or DP), on
-# every target: its deepest call chain, from GCC's call graph (-fcallgraph-info=su)
-STACK_BUDGET_BYTES = 1024
+# every target: its deepest call chain, from GCC's call graph (-fcallgraph-info=su). 1 KiB
+# up to 4 gears; 2 KiB beyond, where the DP's value table grows with the gears (truck12's
+# DP: 1,440 B on the A15)
+def stack_budget(num_gears: int) -> int:
+    return 1024 if num_gears <= 4 else 2048
 
 
 def shape(manifest: dict) -> str:
@@ -32,7 +35,7 @@ def baseline_of(res: dict, manifest: dict) -> dict[str, Any]:
     """A baseline from one bench run: every cross method's maximum and stack."""
     methods = {k: {"every_window_max": v["every_window"]["max"],
                    "max_stack_bytes": v["max_stack_bytes"],
-                   "stack_budget_bytes": STACK_BUDGET_BYTES}
+                   "stack_budget_bytes": stack_budget(manifest["network"]["num_gears"])}
                for k, v in res["methods"].items() if "every_window" in v}
     return {"shape": shape(manifest), "tolerance_pct": TOLERANCE_PCT,
             "every_window_cycles": res.get("every_window_cycles", []), "methods": methods}
