@@ -159,11 +159,10 @@ def test_bench_json_has_every_method(bench):
     assert 0 < cold["min"] <= cold["median"] <= cold["p99"] <= cold["max"]
 
 
-def _weight_bytes(build, key: str) -> int:
+def _weight_bytes(build, target: str) -> int:
     """Bytes of the network's constant arrays in the built library (nm -S)."""
     from ecogear.codegen.targets import TARGETS
 
-    target = {"arm": "arm", "aarch64": "aarch64", "cortex_m7": "cortex-m7"}[key]
     out = subprocess.run([TARGETS[target].tools + "nm", "-S", "--defined-only",
                           str(build / "libecogear_controller.a")], capture_output=True,
                          text=True, check=True).stdout
@@ -190,7 +189,8 @@ def test_cross_counts_agree_and_barely_vary_across_windows(bench, key):
         assert every["max"] <= 1.015 * every["min"], every
         assert a["text_rodata_bytes"] <= 32 * 1024
         # the check reads every weight byte (4 bits a time: about 12 instructions a byte)
-        weights = _weight_bytes(bench[0] / "work" / key / "build", key.split("_", 1)[1])
+        weights = _weight_bytes(bench[0] / "work" / key / "build",
+                                key.split("_", 1)[1].replace("_", "-"))
         assert 8 * weights < a["integrity_instructions_per_check"] < 16 * weights, a
     else:
         # the DP's branches depend on the window (feasibility, the minima): measured

@@ -85,6 +85,7 @@ def _check_trace(route, cycle, vehicle):
         assert cycle.speed_mps[0] == 0 and cycle.speed_mps[-1] == 0
 
 
+@pytest.mark.slow  # drives every bundled route with both trucks (about 2 s a route)
 @pytest.mark.parametrize("name", ROUTES)
 @pytest.mark.parametrize("preset", ["truck4", "truck12"])
 def test_bundled_routes_are_driven_within_the_truck(trucks, preset, name):

@@ -10,6 +10,7 @@ from ecogear.solvers.dp import solve_dp
 from ecogear.solvers.rules import RuleController, RuleParams, nearest_allowed
 
 
+@pytest.mark.slow  # brute force over NEDC's windows
 def test_dp_equals_brute_force_on_nedc_windows(nedc_problem, costs):
     for t in range(0, nedc_problem.num_steps, 7):
         w = nedc_problem.window(t)

@@ -364,6 +364,7 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
         import fcntl
         import time
 
+        from .atomic import write_text
         from .sweep import engine, report
         from .sweep.spec import load_sweep
 
@@ -392,8 +393,6 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
             table = report.rows(spec, todo)
             report.write_csv(out / "results.csv", table)
             report.plots(out, table)
-            from .atomic import write_text
-
             text = report.summary(spec, table, seconds, ran, len(todo))
             write_text(out / "summary.md", text)
         print(text)

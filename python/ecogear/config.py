@@ -520,6 +520,20 @@ def _validate_ecodrive(cfg: Config, src: str) -> None:
                            f"0 < low < high, got {list(lo_hi)}")
 
 
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file's table; a missing, unreadable or malformed file is one line naming it."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise EcogearError(f"{path}: {what} not found") from None
+    except IsADirectoryError:
+        raise EcogearError(f"{path}: is a directory, expected a TOML file") from None
+    except UnicodeDecodeError:
+        raise EcogearError(f"{path}: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as e:
+        raise EcogearError(f"{path}: invalid TOML: {e}") from None
+
+
 def with_overrides(cfg: Config, raw: dict[str, Any], src: str) -> Config:
     """cfg with a TOML-shaped table of overrides applied ({"vehicle": {"mass_kg": 18000}}),
     validated as a config file is; errors name `src`."""
@@ -537,17 +551,7 @@ def load_config(path: str | Path | None = None, preset: str = "default") -> Conf
     if path is not None:
         p = Path(path)
         src = str(p)
-        try:
-            raw = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise EcogearError(f"{p}: config file not found") from None
-        except IsADirectoryError:
-            raise EcogearError(f"{p}: is a directory, expected a TOML file") from None
-        except UnicodeDecodeError:
-            raise EcogearError(f"{p}: not UTF-8 text") from None
-        except tomllib.TOMLDecodeError as e:
-            raise EcogearError(f"{p}: invalid TOML: {e}") from None
-        cfg = _apply(cfg, raw, src)
+        cfg = _apply(cfg, read_toml(p, "config file"), src)
         cfg = dataclasses.replace(cfg, base_dir=str(p.resolve().parent))
     _validate(cfg, src)
     return cfg

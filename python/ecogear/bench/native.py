@@ -63,10 +63,12 @@ EMULATOR_TIMEOUT_S = 900.0  # a program under qemu that runs longer has hung
 
 
 def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
-           stdin: Path | None = None, timeout: float = EMULATOR_TIMEOUT_S) -> Iterator[bytes]:
-    """The lines of qemu's single-step exec log, one per executed guest instruction,
-    streamed through a FIFO so nothing large touches disk. A program still running after
-    `timeout` seconds is killed and reported."""
+           stdin: Path | None = None, timeout: float = EMULATOR_TIMEOUT_S,
+           log: list[str] = EXEC_LOG, only_exec: bool = True) -> Iterator[bytes]:
+    """The lines of qemu's log (by default the single-step exec log, one line per executed
+    guest instruction; only_exec: its "Trace" lines alone), streamed through a FIFO so
+    nothing large touches disk. A program still running after `timeout` seconds is killed
+    and reported."""
     extra = ["-dfilter", dfilter] if dfilter else []
     with tempfile.TemporaryDirectory() as tmp, \
             (open(stdin, "rb") if stdin is not None
@@ -76,7 +78,7 @@ def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
         t = TARGETS[target]
         emulator = t.emulator
         try:
-            proc = subprocess.Popen(t.command(str(exe), args, EXEC_LOG + extra + ["-D", str(fifo)]),
+            proc = subprocess.Popen(t.command(str(exe), args, log + extra + ["-D", str(fifo)]),
                                     stdin=src, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.PIPE)
         except FileNotFoundError:
@@ -92,7 +94,7 @@ def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
         try:
             with open(fifo, "rb") as f:
                 for line in f:
-                    if line.startswith(b"Trace"):
+                    if not only_exec or line.startswith(b"Trace"):
                         yield line
             code = proc.wait()
         finally:
@@ -164,7 +166,10 @@ def _instruction_starts(exe: Path, lo: int, hi: int, target: str) -> np.ndarray:
                            for m in re.finditer(r"^\s+([0-9a-f]+):\t[0-9a-f]", out, re.M)))
 
 
-_IN_ASM = re.compile(rb"^0x([0-9a-f]+):\s+((?:[0-9a-f]{2,8} ?)+?)\s{2}", re.M)
+_IN_ASM = re.compile(rb"^0x([0-9a-f]+):\s+((?:[0-9a-f]{2,8} ?)+?)\s{2}")
+_TRACE_PC = re.compile(rb"\[[0-9a-f]+/([0-9a-f]+)/")
+# each translated block of the filtered range listed once (in_asm), every execution of one
+BLOCK_LOG = ["-d", "in_asm,exec,nochain"]
 
 
 def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int, target: str = "arm",
@@ -180,46 +185,32 @@ def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int, target:
     lo, hi, entry = controller_text_range(bench_exe, lib, prefix, target, step)
     starts = _instruction_starts(bench_exe, lo, hi, target)
     args = [str(calls), "--count-only"] if args is None else args
-    t = TARGETS[target]
-    with tempfile.TemporaryDirectory() as tmp, \
-            (open(stdin, "rb") if stdin is not None
-             else contextlib.nullcontext(subprocess.DEVNULL)) as src:
-        log = Path(tmp) / "exec.log"
-        cmd = t.command(str(bench_exe), args, ["-d", "in_asm,exec,nochain", "-dfilter",
-                                               f"0x{lo:x}..0x{hi - 1:x}", "-D", str(log)])
-        try:
-            r = subprocess.run(cmd, stdin=src, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, timeout=EMULATOR_TIMEOUT_S)
-        except FileNotFoundError:
-            raise EcogearError(f"{t.emulator[0]}: not installed (see README set-up)") from None
-        except subprocess.TimeoutExpired:
-            raise EcogearError(f"{t.emulator[0]} {bench_exe}: no exit after "
-                               f"{EMULATOR_TIMEOUT_S:g} s (hung, killed)") from None
-        if r.returncode != 0:
-            raise EcogearError(f"{t.emulator[0]} {bench_exe} failed ({r.returncode}): "
-                               f"{r.stderr.decode().strip()[-300:]}")
-        data = log.read_bytes()
-    # each translated block: from its first listed address to the end of its last
-    # instruction (the hex bytes qemu prints with it)
+    # a translated block's listing (in_asm) comes before its first execution: its size is
+    # known when its Trace lines arrive; the listing's end is its last instruction's end
     size: dict[int, int] = {}
-    for block in data.split(b"\nIN:")[1:]:
-        lines = _IN_ASM.findall(block)
-        if not lines:
-            continue
-        first = int(lines[0][0], 16)
-        last, code = lines[-1]
-        end = int(last, 16) + len(code.replace(b" ", b"")) // 2
-        size[first] = int(np.searchsorted(starts, end) - np.searchsorted(starts, first))
-    pcs = [int(m, 16) for m in re.findall(rb"Trace [^\[]*\[[0-9a-f]+/([0-9a-f]+)/", data)]
+    first = end = -1
     per_call: list[int] = []
     n = -1
-    for pc in pcs:
-        if pc == entry:
+    for line in _trace(bench_exe, args, target, f"0x{lo:x}..0x{hi - 1:x}", stdin,
+                       log=BLOCK_LOG, only_exec=False):
+        if line.startswith(b"Trace"):
+            if first >= 0:  # a listing without its blank line
+                size[first] = int(np.searchsorted(starts, end) - np.searchsorted(starts, first))
+                first = -1
+            pc = int(_TRACE_PC.search(line).group(1), 16)
+            if pc == entry:
+                if n >= 0:
+                    per_call.append(n)
+                n = 0
             if n >= 0:
-                per_call.append(n)
-            n = 0
-        if n >= 0:
-            n += size[pc]
+                n += size[pc]
+        elif (m := _IN_ASM.match(line)) is not None:
+            addr = int(m.group(1), 16)
+            first = addr if first < 0 else first
+            end = addr + len(m.group(2).replace(b" ", b"")) // 2
+        elif first >= 0 and not line.strip():  # the listing's end
+            size[first] = int(np.searchsorted(starts, end) - np.searchsorted(starts, first))
+            first = -1
     if n > 0:
         per_call.append(n)
     if len(per_call) != calls:

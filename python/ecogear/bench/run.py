@@ -123,11 +123,15 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
     every_names = list(dict.fromkeys([cfg.cycle_path(c) for c in (*cfg.training.cycles,
                                                                    cfg.training.validation_cycle)]
                                      + windows))
-    every = {}
-    for controller, graded in (("nn", use_grade), ("dp", False)):  # the DP's bench: flat
-        text, labels = every_window(cfg, vehicle, graded, every_names)
-        (work / f"every_window_{controller}.txt").write_text(text)
-        every[controller] = (work / f"every_window_{controller}.txt", labels)
+    # one closed loop of the exact MPC per cycle gives the records' gears; the network reads
+    # the grades if it is a grade model, the DP's benchmark is on a flat road
+    flat, graded, labels = every_window(cfg, vehicle, every_names)
+    by_grade = {}
+    for g, text in ((False, flat), (True, graded)):
+        path = work / f"every_window{'_graded' if g else ''}.txt"
+        path.write_text(text)
+        by_grade[g] = (path, labels)
+    every = {"nn": by_grade[use_grade], "dp": by_grade[False]}
     every_cycles = list(dict.fromkeys(c for c, _ in every["nn"][1]))
     res: dict = {"machine": {"cpu": _cpu(), "platform": platform.platform(),
                              "python": platform.python_version(), "casadi": casadi.__version__,

@@ -40,18 +40,17 @@ def hex_floats(a) -> str:
     return " ".join(f"{v:08x}" for v in np.asarray(a, np.float32).view(np.uint32))
 
 
-def every_window(cfg, vehicle, use_grade: bool,
-                 cycles: list[str]) -> tuple[str, list[tuple[str, int]]]:
+def every_window(cfg, vehicle, cycles: list[str]) -> tuple[str, str, list[tuple[str, int]]]:
     """Every window of `cycles`, each with the gear the exact MPC is in there when it drives
-    the cycle in closed loop: the benchmark's --replay records (bench.c.j2) and, per record,
-    (cycle, step)."""
+    the cycle in closed loop: the benchmark's --replay records (bench.c.j2) on a flat road
+    and with the grades (a grade network's), and per record (cycle, step)."""
     from ..controllers import DPController
     from ..cycles import load_cycle
     from ..problem import CycleProblem, costs_from
     from ..sim import simulate
 
     costs = costs_from(cfg)
-    lines, labels = [], []
+    flat, graded, labels = [], [], []
     for name in cycles:
         p = CycleProblem(load_cycle(name, cfg.problem.dt_s, vehicle), vehicle,
                          cfg.problem.horizon)
@@ -60,8 +59,7 @@ def every_window(cfg, vehicle, use_grade: bool,
         for t in range(p.num_steps):
             w = p.window(t)
             rec = f"{int(before[t])} {hex_floats(w.speed_mps)} {hex_floats(w.accel_mps2)}"
-            if use_grade:
-                rec += f" {hex_floats(w.grade)}"
-            lines.append(rec + "\n")
+            flat.append(rec + "\n")
+            graded.append(f"{rec} {hex_floats(w.grade)}\n")
             labels.append((p.cycle.name, t))
-    return "".join(lines), labels
+    return "".join(flat), "".join(graded), labels

@@ -49,9 +49,9 @@ def _reference(model, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return logits, u
 
 
-def _states(s: EcoSetup, count: int, seed: int) -> list[tuple]:
-    """Horizons along cruise control's trajectory on the config's routes where the routine
-    has authority: (grade, limit, speed, gear) at `count` points spread over them."""
+def authority_points(s: EcoSetup) -> list[tuple]:
+    """Every horizon along cruise control's trajectory on the config's routes where the
+    routine has authority: (grade, limit, speed, gear), in route order."""
     from ..ecodrive.controllers import CruiseControl
 
     k = s.horizon
@@ -63,16 +63,22 @@ def _states(s: EcoSetup, count: int, seed: int) -> list[tuple]:
         for i in np.flatnonzero(r.engaged):
             grade, limit = m.horizon(int(i), k)
             out.append((grade, limit, float(np.float32(r.speeds[i])), int(gears[i])))
+    return out
+
+
+def pick(points: list[tuple], count: int, seed: int) -> list[tuple]:
+    """`count` of the points, spread over them at random (seeded), in route order."""
     rng = np.random.default_rng(seed)
-    pick = np.sort(rng.choice(len(out), size=min(count, len(out)), replace=False))
-    return [out[int(i)] for i in pick]
+    chosen = np.sort(rng.choice(len(points), size=min(count, len(points)), replace=False))
+    return [points[int(i)] for i in chosen]
 
 
-def _golden(model, s: EcoSetup, ctx: dict, time_w: float) -> list[dict]:
+def _golden(model, s: EcoSetup, ctx: dict, time_w: float,
+            points: list[tuple]) -> list[dict]:
     e, g = s.cfg.ecodrive, s.vehicle.num_gears
     rng = np.random.default_rng(7)
     cases = []
-    for grade, limit, v0, gear in _states(s, GOLDEN_WINDOWS, 3):
+    for grade, limit, v0, gear in pick(points, GOLDEN_WINDOWS, 3):
         w = s.vehicle.motor_speed(np.array(v0))
         ok = np.flatnonzero(w <= s.vehicle.motor.max_speed)
         other = int(rng.choice(ok[ok != gear])) if (ok != gear).any() else gear
@@ -109,8 +115,8 @@ def _golden(model, s: EcoSetup, ctx: dict, time_w: float) -> list[dict]:
     return out
 
 
-def _bench(s: EcoSetup) -> dict:
-    st = _states(s, BENCH_WINDOWS, 11)
+def _bench(points: list[tuple]) -> dict:
+    st = pick(points, BENCH_WINDOWS, 11)
     return {"windows": [{"grade": ", ".join(lit(v) for v in w[0]),
                          "limit": ", ".join(lit(v) for v in w[1])} for w in st],
             "window_speeds": ", ".join(lit(w[2]) for w in st),
@@ -202,8 +208,9 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     }
     ctx.update(layers_context(ir, layout, f"{model_dir}/model.onnx", rows=g + 1))
     ctx.update(integrity_context(ctx))  # the weights file's CRC, PREFIX_integrity's arrays
-    ctx["cases"] = _golden(model, s, ctx, time_w)
-    ctx.update(_bench(s))
+    points = authority_points(s)  # cruise control on every route, once
+    ctx["cases"] = _golden(model, s, ctx, time_w, points)
+    ctx.update(_bench(points))
     ctx.update(_ecu(s))
     p = ctx["prefix"]
     stamp = {"prefix": p, "controller": "ecodrive",

@@ -39,7 +39,7 @@ def _stats(v: np.ndarray) -> dict:
 
 def run_eco_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
                   targets: Sequence[str] = CROSS) -> dict:
-    from ..codegen.ecodrive import BENCH_WINDOWS, _states, setup_of
+    from ..codegen.ecodrive import BENCH_WINDOWS, authority_points, pick, setup_of
 
     manifest = read_manifest(model_dir)
     s: EcoSetup = setup_of(manifest, model_dir)
@@ -52,7 +52,8 @@ def run_eco_bench(model_dir: Path, work: Path, log: Callable[[str], None] = prin
         out = work / f"eco_{TARGETS[target].key}"
         generate(model_dir, out, target, None, True, command)
         builds[target] = out / "build"
-    windows = _states(s, BENCH_WINDOWS, 11)
+    every = authority_points(s)  # the replay's records, and the benchmark's pick of them
+    windows = pick(every, BENCH_WINDOWS, 11)
     m: dict = {}
     t = native.host_timing(builds["host"] / f"{prefix}_bench")
     m["c_host"] = {"ns_per_call": t["ns_per_call"], "cold_ns_per_call": t["cold_ns_per_call"],
@@ -60,7 +61,6 @@ def run_eco_bench(model_dir: Path, work: Path, log: Callable[[str], None] = prin
                        builds["host"] / f"{prefix}_bench")}
     # every point of every route where the routine has authority, along cruise control's
     # trajectory (its --replay records: gear, speed now, grades, limits)
-    every = _states(s, 10**9, 11)
     records = work / "every_window.txt"
     records.write_text("".join(f"{w[3]} {hex_floats([w[2]])} {hex_floats(w[0])} "
                                f"{hex_floats(w[1])}\n" for w in every))

@@ -7,6 +7,7 @@ written once, under its digest, so nothing is lost or counted twice."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 from collections.abc import Callable
@@ -84,14 +85,10 @@ def plan(spec: SweepSpec, out: Path) -> list[Unit]:
 
 
 def _with_seed(cfg: Any, seed: int) -> Any:
-    import dataclasses
-
     return dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, seed=seed))
 
 
 def _with_preview(cfg: Any, preview: str) -> Any:
-    import dataclasses
-
     return dataclasses.replace(cfg, preview=dataclasses.replace(cfg.preview, model=preview))
 
 
@@ -132,8 +129,7 @@ def run(todo: list[Unit], address: str | None, num_cpus: int | None,
     import ray
 
     try:
-        if address:
-            check_address(address)
+        if address:  # checked with check_address before any work (ecogear-sweep)
             ray.init(address=address, log_to_driver=False, logging_level="ERROR")
         else:
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,

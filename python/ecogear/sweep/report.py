@@ -111,7 +111,7 @@ def _by_variant(table: list[dict[str, Any]]) -> dict[tuple, dict[str, list]]:
 def summary(spec: SweepSpec, table: list[dict[str, Any]], seconds: float, ran: int,
             total: int) -> str:
     groups = _by_variant(table)
-    saving_vs = next((r["saving_vs"] for r in table if r.get("saving_vs")), "the baseline")
+    saving_vs = saving_baseline(spec) or "the baseline"
     baselines = [b for b in spec.baselines if b != saving_vs]
     lines = [f"# Sweep {spec.path.name}", "",
              f"{len(spec.cells)} variants x {len(spec.seeds)} seeds"
@@ -126,7 +126,7 @@ def summary(spec: SweepSpec, table: list[dict[str, Any]], seconds: float, ran: i
              "|---|---|---|---|---|" + "---|" * len(baselines)]
     for (_, variant, preview, route), by in sorted(groups.items()):
         nn = by.get("nn", [])
-        # the saving's worst is its smallest: negate into "worst is largest" for _spread
+        # the saving's worst is its smallest, the gap's its largest
         sav = [r["saving_pct"] for r in nn if r["saving_pct"] is not None]
         sav_text = (f"{statistics.median(sav):+.3f} (worst {min(sav):+.3f})" if len(sav) > 1
                     else (f"{sav[0]:+.3f}" if sav else "-"))

@@ -21,12 +21,11 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..config import PREVIEW_MODELS, Config, load_config, with_overrides
+from ..config import PREVIEW_MODELS, Config, load_config, read_toml, with_overrides
 from ..errors import EcogearError
 
 KEYS = ("preset", "config", "seeds", "cycles", "baselines", "previews", "epochs", "target",
@@ -121,16 +120,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
 
     p = Path(path)
     src = str(p)
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise EcogearError(f"{p}: sweep file not found") from None
-    except IsADirectoryError:
-        raise EcogearError(f"{p}: is a directory, expected a TOML file") from None
-    except UnicodeDecodeError:
-        raise EcogearError(f"{p}: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as e:
-        raise EcogearError(f"{p}: invalid TOML: {e}") from None
+    raw = read_toml(p, "sweep file")
     for key in raw:
         if key not in KEYS:
             raise EcogearError(f"{src}: unknown key {key!r} (known: {', '.join(KEYS)})")

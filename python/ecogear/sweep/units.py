@@ -7,6 +7,7 @@ the others. The engine (ecogear.sweep.engine) runs them; nothing here knows of i
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -19,8 +20,7 @@ from ..errors import EcogearError
 
 
 def stored(path: Path) -> dict | None:
-    import json
-
+    """A unit's stored result, or None if it has none (yet)."""
     try:
         return json.loads(path.read_text())
     except (FileNotFoundError, ValueError):
