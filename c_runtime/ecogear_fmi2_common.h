@@ -4,8 +4,12 @@
  * which the generated PREFIX_fmu.c defines (it calls the routine). Included once, by that
  * file, after it defines:
  *   ECOGEAR_FMU_GUID       the model description's GUID (a string)
- *   ECOGEAR_FMU_N_REAL     the number of Real inputs (value references 1..N_REAL)
+ *   ECOGEAR_FMU_N_REAL     the number of Real variables (value references 1..N_REAL)
  *   VR_CURRENT_GEAR, VR_NEXT_GEAR, VR_STATUS   the Integer variables' value references
+ * and optionally:
+ *   ECOGEAR_FMU_N_REAL_IN  how many of the Reals are inputs (the first ones; the rest are
+ *                          outputs fmi2DoStep writes): default all of them
+ *   ECOGEAR_FMU_REAL_START the Reals' start values, an initializer list (default all 0)
  * The instance is the only heap use, through the importer's allocateMemory.
  */
 #ifndef ECOGEAR_FMI2_COMMON_H
@@ -17,10 +21,14 @@
 
 #include "fmi2Functions.h"
 
+#ifndef ECOGEAR_FMU_N_REAL_IN
+#define ECOGEAR_FMU_N_REAL_IN ECOGEAR_FMU_N_REAL
+#endif
+
 typedef struct {
     fmi2CallbackFunctions cb;
     char *name; /* a copy: the importer's instanceName need not outlive fmi2Instantiate */
-    fmi2Real real[ECOGEAR_FMU_N_REAL]; /* the Real inputs, by value reference - 1 */
+    fmi2Real real[ECOGEAR_FMU_N_REAL]; /* the Real variables, by value reference - 1 */
     fmi2Integer current_gear, next_gear, status;
     fmi2Real time;
     /* the DP's minimum dwell: how long current_gear has been engaged, counted from the gears
@@ -33,6 +41,17 @@ static void log_error(const instance *m, fmi2Status s, const char *msg)
     if (m != NULL && m->cb.logger != NULL) {
         m->cb.logger(m->cb.componentEnvironment, m->name, s, "logError", "%s", msg);
     }
+}
+
+/* The Reals' start values (modelDescription.xml's start attributes). */
+static void start_values(instance *m)
+{
+#ifdef ECOGEAR_FMU_REAL_START
+    static const fmi2Real start[ECOGEAR_FMU_N_REAL] = ECOGEAR_FMU_REAL_START;
+    memcpy(m->real, start, sizeof m->real);
+#else
+    memset(m->real, 0, sizeof m->real);
+#endif
 }
 
 const char *fmi2GetTypesPlatform(void)
@@ -81,6 +100,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     memset(m, 0, sizeof *m);
+    start_values(m);
     m->cb = *functions;
     if (instanceName != NULL) {
         const size_t len = strlen(instanceName);
@@ -145,7 +165,7 @@ fmi2Status fmi2Reset(fmi2Component c)
     if (m == NULL) {
         return fmi2Error;
     }
-    memset(m->real, 0, sizeof m->real);
+    start_values(m);
     m->current_gear = 1;
     m->next_gear = 1;
     m->status = 0;
@@ -183,6 +203,10 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     for (i = 0; i < nvr; ++i) {
         if (vr[i] < 1u || vr[i] > (fmi2ValueReference)ECOGEAR_FMU_N_REAL) {
             log_error(m, fmi2Error, "fmi2SetReal: unknown value reference");
+            return fmi2Error;
+        }
+        if (vr[i] > (fmi2ValueReference)ECOGEAR_FMU_N_REAL_IN) {
+            log_error(m, fmi2Error, "fmi2SetReal: an output cannot be set");
             return fmi2Error;
         }
         m->real[vr[i] - 1u] = value[i];

@@ -160,8 +160,8 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     """The eco-drive routine's files and their reuse stamp."""
     from ..errors import EcogearError
 
-    if calibration or formats:
-        raise EcogearError("--calibration, --a2l, --autosar, fmu: not yet for an eco-drive model "
+    if calibration or set(formats) - {"fmu"}:
+        raise EcogearError("--calibration, --a2l, --autosar: not yet for an eco-drive model "
                            "(generate the routine, link it as README's eco-drive section says)")
     model, manifest, cfg, ir = load_network(model_dir, prefix)
     if ir.continuous != 1:
@@ -204,6 +204,9 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "standstill": dlit(STANDSTILL_MPS), "limit_tol": dlit(LIMIT_TOL),
         "ratios_real": ", ".join(f"ER({dlit(r)})" for r in vehicle.ratios),
         "set_speed_lit": lit(e.set_speed_kmh * KMH), "time_weight_lit": lit(time_w),
+        # the FMU's start values (float32's, as the routine reads them)
+        "set_speed_start": repr(float(np.float32(e.set_speed_kmh * KMH))),
+        "time_weight_start": repr(float(np.float32(time_w))),
         "has_b_first": False,
     }
     ctx.update(layers_context(ir, layout, f"{model_dir}/model.onnx", rows=g + 1))

@@ -1,7 +1,10 @@
 """`ecogear-codegen --target fmu`: the generated routine as an FMI 2.0 co-simulation FMU
 (OUT/PREFIX.fmu) for simulation tools: modelDescription.xml, the C sources (the routine, the
 runtime, the FMI 2.0 headers and the wrapper fmu/PREFIX_fmu.c) and, with --build, the host's
-binary compiled from them. One doStep of one step (1 s) is one decision; gears are 1-based."""
+binary compiled from them. One doStep is one decision; gears are 1-based. The gear-only
+routines step in time (one doStep of the problem's step, 1 s); the eco-drive routine steps
+along distance, so its doStep takes any step size: the master calls it once every step of
+road (ecodrive.step_m), with the map's horizon ahead as inputs."""
 
 from __future__ import annotations
 
@@ -17,6 +20,12 @@ from ..resources import runtime_dir
 PLATFORM = "linux64"  # FMI 2.0's name for the binaries of an x86-64 Linux host
 # the FMU's own templates -> generated files (beside the routine's)
 FMU_FILES = {"fmu.c.j2": "fmu/{p}_fmu.c", "modelDescription.xml.j2": "fmu/modelDescription.xml"}
+ECODRIVE_FMU_FILES = {"fmu_ecodrive.c.j2": "fmu/{p}_fmu.c",
+                      "modelDescription.xml.j2": "fmu/modelDescription.xml"}
+
+
+def fmu_files(controller: str) -> dict[str, str]:
+    return ECODRIVE_FMU_FILES if controller == "ecodrive" else FMU_FILES
 
 
 def _var(name: str, vr: int, kind: str, causality: str, start: str, description: str) -> dict:
@@ -28,6 +37,8 @@ def _var(name: str, vr: int, kind: str, causality: str, start: str, description:
 def fmu_context(ctx: dict) -> dict:
     """The FMU's variables (value references in ModelVariables order, Reals first), GUID
     and source files, for fmu.c.j2 and modelDescription.xml.j2."""
+    if ctx["controller"] == "ecodrive":
+        return _ecodrive_context(ctx)
     n = ctx["N"]
     reals = []
     if ctx["measured"]:
@@ -52,15 +63,51 @@ def fmu_context(ctx: dict) -> dict:
              "the C status: 0 OK, 1 HELD (an input out of range: current gear kept), "
              "2 SHIELDED, -1 ERR_ARG (current_gear out of range)"),
     ]
-    p = ctx["prefix"]
-    sources = [f"{p}_fmu.c", f"{p}_controller.c"]
-    if ctx["controller"] == "nn":
-        sources.append(f"{p}_weights.c")
     return {"fmu_vars": variables, "fmu_reals": variables[:r],
             # the DP under a minimum dwell counts the held steps itself
-            "dwell_fmu": ctx["controller"] == "dp" and ctx["D"] > 1,
-            "fmu_guid": "{" + str(uuid.uuid5(uuid.NAMESPACE_OID, ctx["weights_hash"] + p)) + "}",
+            "dwell_fmu": ctx["controller"] == "dp" and ctx["D"] > 1, **_common(ctx)}
+
+
+def _common(ctx: dict) -> dict:
+    p = ctx["prefix"]
+    sources = [f"{p}_fmu.c", f"{p}_controller.c"]
+    if ctx["controller"] != "dp":
+        sources.append(f"{p}_weights.c")
+    return {"fmu_guid": "{" + str(uuid.uuid5(uuid.NAMESPACE_OID, ctx["weights_hash"] + p)) + "}",
             "fmu_sources": sources}
+
+
+def _ecodrive_context(ctx: dict) -> dict:
+    """The eco-drive routine's variables: the horizon and the scalars of PREFIX_step as Real
+    inputs (the set speed and time weight start at the model's own), the target speed a Real
+    output after them, then the Integers."""
+    n = ctx["N"]
+    reals = [(f"grade[{k}]", "0.0", f"map horizon: road grade of step {k} ahead, rise over run")
+             for k in range(1, n + 1)]
+    reals += [(f"limit_mps[{k}]", "0.0", f"map horizon: speed limit at the end of step {k}, "
+               "m/s (0 at a stop)") for k in range(1, n + 1)]
+    reals += [("speed_now_mps", "0.0", "speed now, m/s"),
+              ("set_speed_mps", ctx["set_speed_start"], "the driver's set speed, m/s"),
+              ("time_weight_w", ctx["time_weight_start"],
+               "what a second of trip time is worth, W (the eco/time trade-off)")]
+    variables = [_var(name, i + 1, "Real", "input", start, desc)
+                 for i, (name, start, desc) in enumerate(reals)]
+    r = len(variables)
+    variables.append(_var("target_speed_mps", r + 1, "Real", "output", "0.0",
+                          "the speed to reach at the end of the step, m/s (held on HELD and "
+                          "ERR_INTEGRITY, kept on STANDBY and ERR_ARG)"))
+    variables += [
+        _var("current_gear", r + 2, "Integer", "input", "1", "gear engaged now, 1-based"),
+        _var("next_gear", r + 3, "Integer", "output", "1",
+             "gear for the next step, 1-based (kept on STANDBY and when status < 0)"),
+        _var("status", r + 4, "Integer", "output", "0",
+             "the C status: 0 OK, 1 HELD (an input out of range: gear kept, speed held), "
+             "2 SHIELDED, 3 STANDBY (no authority: the driver drives), -1 ERR_ARG "
+             "(current_gear out of range), -2 ERR_INTEGRITY (the weights' check failed)"),
+    ]
+    return {"fmu_vars": variables, "fmu_reals": variables[:r + 1], "fmu_real_inputs": r,
+            "fmu_real_start": ", ".join(f"{float(v['start'])!r}" for v in variables[:r + 1]),
+            "dwell_fmu": False, **_common(ctx)}
 
 
 def package_fmu(out: Path, prefix: str, with_binary: bool) -> Path:

@@ -66,10 +66,10 @@ def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
     ctx.update(cal_context(ctx))
     files = {**FILES, **CONTROLLER_FILES[ctx["controller"]]}
     if "fmu" in formats:
-        from .fmu import FMU_FILES, fmu_context
+        from .fmu import fmu_context, fmu_files
 
         ctx = {**ctx, **fmu_context(ctx)}
-        files.update(FMU_FILES)
+        files.update(fmu_files(ctx["controller"]))
     if "autosar" in formats:
         from .autosar import AUTOSAR_FILES, autosar_context
 
