@@ -6,11 +6,34 @@ from .conftest import run_cli
 
 
 @pytest.mark.slow
+def test_bonmin_in_closed_loop_drives_as_the_dp(tmp_path):
+    """Bonmin (CasADi's, a solve per step) on the first two urban cycles of NEDC (390 s, a
+    user's CSV): its closed loop is the DP's (test_solvers checks the two window by window;
+    the main job runs the whole of NEDC)."""
+    from ecogear.cycles import load_cycle
+
+    nedc = load_cycle("nedc")
+    trip = tmp_path / "ece2.csv"
+    trip.write_text("time_s,speed_mps\n" + "".join(
+        f"{t},{float(v)!r}\n" for t, v in enumerate(nedc.speed_mps[:391])))
+    out = tmp_path / "res.json"
+    r = run_cli("ecogear-eval", "--cycle", str(trip), "--controller", "dp", "--controller",
+                "bonmin", "--json", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    ctrls = json.loads(out.read_text())["cycles"]["ece2"]["controllers"]
+    assert set(ctrls) == {"dp", "bonmin"}
+    assert ctrls["dp"]["shifts"] >= 4
+    assert abs(ctrls["bonmin"]["objective_kwh"] - ctrls["dp"]["objective_kwh"]) < 1e-6
+    assert ctrls["bonmin"]["shifts"] == ctrls["dp"]["shifts"]
+
+
+@pytest.mark.slow
 def test_eval_nedc_end_to_end(tmp_path):
     out = tmp_path / "res.json"
     plots = tmp_path / "plots"
     r = run_cli("ecogear-eval", "--cycle", "nedc", "--json", str(out), "--plot", str(plots),
-                "--markdown", str(tmp_path / "t.md"), "--no-progress")
+                "--markdown", str(tmp_path / "t.md"), "--no-progress",
+                *[a for c in ("dp", "rule", "rule-tuned", "eco-map") for a in ("--controller", c)])
     assert r.returncode == 0, r.stderr
     res = json.loads(out.read_text())
     nedc = res["cycles"]["nedc"]
@@ -18,7 +41,7 @@ def test_eval_nedc_end_to_end(tmp_path):
     # built from the regulation's table: 11.0282 km (+0.16 % of the nominal 11.01)
     assert nedc["distance_km"] == pytest.approx(11.028194, abs=1e-6)
     ctrls = nedc["controllers"]
-    assert set(ctrls) == {"dp", "bonmin", "rule", "rule-tuned", "eco-map"}
+    assert set(ctrls) == {"dp", "rule", "rule-tuned", "eco-map"}
     for c in ctrls.values():
         assert set(c) >= {"energy_kwh", "objective_kwh", "shifts", "infeasible_steps",
                           "solve_ms"}
@@ -26,7 +49,6 @@ def test_eval_nedc_end_to_end(tmp_path):
         assert c["disallowed_steps"] == 0
         # no controller beats the full-cycle optimum
         assert c["objective_kwh"] >= nedc["full_cycle_optimum_kwh"] - 1e-9
-    assert abs(ctrls["bonmin"]["objective_kwh"] - ctrls["dp"]["objective_kwh"]) < 1e-6
     assert ctrls["dp"]["objective_kwh"] <= ctrls["rule"]["objective_kwh"]
     assert ctrls["dp"]["objective_kwh"] <= ctrls["eco-map"]["objective_kwh"]
     assert set(res["eco_map_params"]) == {"hold_s", "deadband", "persist"}

@@ -84,7 +84,19 @@ def all_findings(host, dp_builds, trained_model, eco_host, tmp_path_factory):
 
     def one_kind(kind):  # the configurations one after the other: cppcheck writes its dump
         _, src, files = kind  # files beside the sources
-        return [findings(src, files, config) for config in CONFIGS]
+        # the weights files preprocess alike in every configuration (no conditional code
+        # but their header's include guard), so they are checked in the first one only, with
+        # the routine beside them for the cross-file rules: the add-on takes ~10 s per
+        # configuration over the eco-drive network's 136 kB of constants
+        weights = [f for f in files if f.endswith("_weights.c")]
+        for f in weights:
+            for part in (src / f, (src / f).with_suffix(".h")):
+                text = part.read_text()
+                conditionals = re.findall(r"^\s*#\s*(if|ifdef|ifndef|elif)\b.*$", text, re.M)
+                assert len(conditionals) == (part.suffix == ".h"), (part, conditionals)
+        first, *rest = CONFIGS
+        return [findings(src, files, first)] + [
+            findings(src, [f for f in files if f not in weights], config) for config in rest]
 
     with ThreadPoolExecutor(2) as pool:  # two folders at a time
         found = list(pool.map(one_kind, kinds))

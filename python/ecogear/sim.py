@@ -70,6 +70,18 @@ def simulate(
     initial_gear: int = 0,
     progress: Callable[[int], None] | None = None,
 ) -> SimResult:
+    prepare = getattr(controller, "prepare", None)
+    if prepare is not None:  # a controller that computes what it can for the whole run
+        prepare(problem)
+        try:
+            return _run(problem, controller, costs, initial_gear, progress)
+        finally:
+            prepare(None)
+    return _run(problem, controller, costs, initial_gear, progress)
+
+
+def _run(problem: CycleProblem, controller: Controller, costs: Costs, initial_gear: int,
+         progress: Callable[[int], None] | None) -> SimResult:
     table = problem.table
     d = max(costs.dwell_steps, 1)
     n = problem.num_steps

@@ -14,6 +14,7 @@ parameters are grid-searched in closed loop on the training cycles, as rule-tune
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -54,12 +55,41 @@ class EcoMapTable:
         op = vehicle.operating_points(vs, vs, fs)
         self.power_w = np.where(op.feasible, op.power_w, np.inf)
 
+        # every cycle's step powers, computed once for all the controllers on this table
+        # (a grid search runs 84 of them over the same cycles)
+        self._steps: weakref.WeakKeyDictionary[CycleProblem, np.ndarray] = \
+            weakref.WeakKeyDictionary()
+
     def cell(self, speed: float, force: float) -> np.ndarray:
         """The gears' power in the cell nearest to (speed, force)."""
         i = min(max(round(speed / (SPEED_CELL_KMH * KMH)), 0), len(self.speeds) - 1)
         j = min(max(round(force / (FORCE_CELL * self.weight)) + len(self.forces) // 2, 0),
                 len(self.forces) - 1)
         return self.power_w[i, j]
+
+    def cells(self, speed: np.ndarray, force: np.ndarray) -> np.ndarray:
+        """cell() of many points at once: (..., G). np.rint rounds half to even, as round()."""
+        i = np.clip(np.rint(speed / (SPEED_CELL_KMH * KMH)), 0, len(self.speeds) - 1)
+        j = np.clip(np.rint(force / (FORCE_CELL * self.weight)) + len(self.forces) // 2, 0,
+                    len(self.forces) - 1)
+        return self.power_w[i.astype(np.int64), j.astype(np.int64)]
+
+    def step_powers(self, problem: CycleProblem) -> np.ndarray:
+        """(T, G): what EcoMapController.choose compares at every true step of the cycle,
+        the allowed gears' power in the step's cell (inf for the others; 0 for the allowed
+        ones where none of them is in the map), as decide() computes it step by step."""
+        out = self._steps.get(problem)
+        if out is None:
+            n, veh = problem.num_steps, problem.vehicle
+            v0, a0 = problem.speed[:n], problem.accel[:n]
+            v_mid = 0.5 * (v0 + np.maximum(v0 + a0 * veh.cfg.problem.dt_s, 0.0))
+            force = veh.wheel_force(v_mid, a0, problem.grade[:n])
+            allowed = problem.table.allowed[:n]
+            out = np.where(allowed, self.cells(v_mid, force), np.inf)
+            none = ~np.isfinite(out).any(axis=1)
+            out[none] = np.where(allowed[none], 0.0, np.inf)
+            self._steps[problem] = out
+        return out
 
 
 class EcoMapController:
@@ -71,10 +101,18 @@ class EcoMapController:
         self.vehicle, self.table, self.params = vehicle, table, params
         self.threshold_w = costs.shift_cost_j / params.hold_s
         self._asked, self._count = -1, 0
+        self._powers: np.ndarray | None = None  # the run's step powers (prepare)
+
+    def prepare(self, problem: CycleProblem | None) -> None:
+        """Called by the simulator before a run over `problem` (the steps' powers at once,
+        which decide() then reads by the window's step) and with None after it."""
+        self._powers = None if problem is None else self.table.step_powers(problem)
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
         if window.t == 0:  # a new run: the debounce starts over
             self.restart()
+        if self._powers is not None:
+            return self._choose(self._powers[window.t], window.table.allowed[0], gear)
         v0, a0 = float(window.speed_mps[0]), float(window.accel_mps2[0])
         dt = self.vehicle.cfg.problem.dt_s
         v_mid = 0.5 * (v0 + max(v0 + a0 * dt, 0.0))
@@ -93,7 +131,10 @@ class EcoMapController:
         power = np.where(allowed, self.table.cell(v_mid, force), np.inf)
         if not np.isfinite(power).any():  # outside the map's feasible cells
             power = np.where(allowed, 0.0, np.inf)
-        best = int(np.argmin(power))
+        return self._choose(power, allowed, gear)
+
+    def _choose(self, power: np.ndarray, allowed: np.ndarray, gear: int) -> int:
+        best = int(power.argmin())
         if not allowed[gear]:
             self._asked, self._count = -1, 0
             return best

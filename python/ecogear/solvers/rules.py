@@ -10,12 +10,14 @@ that is not allowed is replaced by the nearest allowed one.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..config import RulesConfig
+from ..motor import Motor
 from ..problem import Costs, CycleProblem, Window
 from ..vehicle import Vehicle
 from .tuning import grid_search
@@ -39,6 +41,22 @@ class RuleParams:
         return cls(cfg.upshift_fraction, cfg.demand_gain, cfg.hysteresis_fraction)
 
 
+_DEMANDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _demand(problem: CycleProblem, motor: Motor) -> np.ndarray:
+    """(T, G): the torque demand (of the envelope, within 0..1) of every true step of the
+    cycle in every gear, as RuleController.decide computes it step by step."""
+    hit = _DEMANDS.get(problem)
+    if hit is not None and hit[0] is motor:
+        return hit[1]
+    n = problem.num_steps
+    t = problem.table
+    demand = np.clip(t.torque_nm[:n] / motor.max_torque(t.speed_rad_s[:n]), 0.0, 1.0)
+    _DEMANDS[problem] = (motor, demand)
+    return demand
+
+
 class RuleController:
     uses_preview = False  # reads the current step's demand only, never the preview
 
@@ -47,12 +65,21 @@ class RuleController:
         self.params = params
         self.motor = vehicle.motor
         self.num_gears = vehicle.num_gears
+        self._demand: np.ndarray | None = None  # the run's demands (prepare)
+
+    def prepare(self, problem: CycleProblem | None) -> None:
+        """Called by the simulator before a run over `problem` (every step's demand in every
+        gear at once, shared by the controllers of a grid search) and with None after it."""
+        self._demand = None if problem is None else _demand(problem, self.motor)
 
     def decide(self, window: Window, gear: int, held_steps: int) -> int:
         p = self.params
         w = window.table.speed_rad_s[0]
-        torque = window.table.torque_nm[0, gear]
-        demand = min(max(torque / float(self.motor.max_torque(w[gear])), 0.0), 1.0)
+        if self._demand is not None:
+            demand = float(self._demand[window.t, gear])
+        else:
+            torque = window.table.torque_nm[0, gear]
+            demand = min(max(torque / float(self.motor.max_torque(w[gear])), 0.0), 1.0)
         limit = self.motor.max_speed
         up = (p.upshift_fraction + p.demand_gain * demand) * limit
         down = up - p.hysteresis_fraction * limit
