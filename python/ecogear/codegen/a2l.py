@@ -36,9 +36,26 @@ DP_MEAS_FIELDS = MEAS_FIELDS | {
     "allowed": ("the feasible gears at step 0 (bit g: gear g)", "CM_MASK", 0, 65535),
 }
 
+# the eco-drive routine's PREFIX_meas (ecodrive_controller.h.j2)
+ECO_MEAS_FIELDS = {
+    "status": ("the status of the call: 0 OK, 1 HELD, 2 SHIELDED, 3 STANDBY, -1 ERR_ARG, "
+               "-2 ERR_INTEGRITY", "CM_ECO_STATUS", -2, 3),
+    "next_gear": ("the gear chosen, 0-based (-1: none)", "CM_GEAR", -1, 15),
+    "target_speed": ("the end speed after the shield", "CM_MPS", 0, 100),
+    "asked_speed": ("the network's end speed before the shield", "CM_MPS", 0, 100),
+    "score": ("the first pair's logits", "CM_LOGIT", -1e6, 1e6),
+    "band_hi": ("the top of the band of the first step's end speed", "CM_MPS", 0, 100),
+    "band_lo": ("the bottom of the band of the first step's end speed", "CM_MPS", 0, 100),
+    "allowed": ("the gears that can drive the step to target_speed (bit g: gear g)", "CM_MASK",
+                0, 65535),
+}
+
 # COMPU_METHODs: verbal tables (status, guard reason), then identities with format and unit
 VERBAL = {"CM_STATUS": ("status", "VT_STATUS",
                         {-1: "ERR_ARG", 0: "OK", 1: "HELD", 2: "SHIELDED"}),
+          "CM_ECO_STATUS": ("eco-drive status", "VT_ECO_STATUS",
+                            {-2: "ERR_INTEGRITY", -1: "ERR_ARG", 0: "OK", 1: "HELD",
+                             2: "SHIELDED", 3: "STANDBY"}),
           "CM_GUARD": ("guard reason", "VT_GUARD",
                        {0: "NONE", 1: "SPEED", 2: "ACCEL", 3: "GRADE"})}
 IDENTICAL = {"CM_GEAR": ("gear, 0-based", "%4.0", ""), "CM_MASK": ("bit mask", "%6.0", ""),
@@ -169,9 +186,10 @@ def _compu_methods() -> list[str]:
 
 def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], version: str,
              little_endian: bool, controller: str, upper: dict[str, float],
-             check: list[Field] = ()) -> str:
+             check: list[Field] = (), meas_upper: dict[str, float] | None = None) -> str:
     """upper: each calibration field's upper limit (the generator's cal_upper); check: the
-    calibration page's CRC word (PREFIX_calibration_check)."""
+    calibration page's CRC word (PREFIX_calibration_check); meas_upper: measurement limits
+    the generator derived from the routine (its top speed, its gears), over the tables'."""
     parts = [HEADER.format(prefix=prefix, elf=elf.name, version=version,
                            byte_order="MSB_LAST" if little_endian else "MSB_FIRST"),
              *_compu_methods()]
@@ -179,7 +197,7 @@ def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], versio
     for dt in layouts:
         parts.append(f"    /begin RECORD_LAYOUT RL_{dt}\n"
                      f"      FNC_VALUES 1 {dt} ROW_DIR DIRECT\n    /end RECORD_LAYOUT\n")
-    specs = {c.name: c for c in CAL_FIELDS[controller]}
+    specs = {c.name: c for c in CAL_FIELDS.get(controller, ())}
     for f in cal:
         c = specs[f.name]
         desc, cm, lo, hi = c.desc, c.compu, c.lower, upper[f.name]
@@ -195,9 +213,11 @@ def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], versio
                      f"bytes: rewrite after a change, or {prefix}_integrity() fails\"\n"
                      f"      VALUE 0x{f.address:X} RL_{f.datatype} 0 CM_RAW 0 4294967295\n"
                      f"      SYMBOL_LINK \"{name}\" 0\n    /end CHARACTERISTIC\n")
-    meas_fields = DP_MEAS_FIELDS if controller == "dp" else MEAS_FIELDS
+    meas_fields = {"dp": DP_MEAS_FIELDS, "ecodrive": ECO_MEAS_FIELDS}.get(controller,
+                                                                         MEAS_FIELDS)
     for f in meas:
         desc, cm, lo, hi = meas_fields[f.name]
+        hi = (meas_upper or {}).get(f.name, hi)
         name = f"{MEAS_SYMBOL}.{f.name}"
         parts.append(f"    /begin MEASUREMENT {name} \"{desc}\"\n"
                      f"      {f.datatype} {cm} 0 0 {_num(lo)} {_num(hi)}{_dims(f.count)}\n"
@@ -224,6 +244,7 @@ def write_a2l(out: Path, prefix: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(a2l_text(prefix, elf, structs[MEAS_SYMBOL], structs.get(cal_symbol, []),
                                 __version__, little, stamp["controller"],
-                                stamp.get("cal_upper", {}), structs.get(check_symbol, [])),
+                                stamp.get("cal_upper", {}), structs.get(check_symbol, []),
+                                stamp.get("meas_upper")),
                        encoding="utf-8")
     return path

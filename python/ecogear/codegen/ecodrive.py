@@ -160,9 +160,9 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     """The eco-drive routine's files and their reuse stamp."""
     from ..errors import EcogearError
 
-    if calibration or set(formats) - {"fmu"}:
-        raise EcogearError("--calibration, --a2l, --autosar: not yet for an eco-drive model "
-                           "(generate the routine, link it as README's eco-drive section says)")
+    if calibration or "autosar" in formats:
+        raise EcogearError("--calibration, --autosar: not yet for an eco-drive model (generate "
+                           "the routine, link it as README's eco-drive section says)")
     model, manifest, cfg, ir = load_network(model_dir, prefix)
     if ir.continuous != 1:
         raise EcogearError(f"{model_dir}/model.onnx: an eco-drive network has one continuous "
@@ -219,5 +219,9 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     stamp = {"prefix": p, "controller": "ecodrive",
              "inputs_sha256": inputs_digest(manifest, p, list(bench_cycles or [])),
              "weights_sha256": ctx["weights_hash"]}
+    if "a2l" in formats:  # the measurement's limits, from the routine (ecu_meas, --a2l)
+        top = float(np.float32(vehicle.top_speed_mps))
+        stamp["meas_upper"] = {"target_speed": top, "asked_speed": top, "band_hi": top,
+                               "band_lo": top, "next_gear": g - 1, "allowed": 2 ** g - 1}
     return render_files(ctx, formats), stamp
 
