@@ -215,3 +215,32 @@ def test_an_eco_drive_sweep_plans_the_problems_own_units(tmp_path):
     with pytest.raises(EcogearError, match="previews: the ecodrive problem takes no speed"):
         load_sweep(_sweep(tmp_path, f'preset = "truck4"\nconfig = "{quick}"\n'
                                     'previews = ["hold"]\n'))
+
+
+def test_a_network_off_the_baselines_trip_time_has_no_saving(tmp_path):
+    """Eco-drive savings are at the baseline's trip time: a network whose time-weight search
+    ends farther than 0.5 % from it gets no saving or gap in the table, and says why (a quick
+    model once showed +4.4 % 'saved' by driving 4.4 % slower)."""
+    from ecogear.sweep.engine import plan
+    from ecogear.sweep.report import rows
+
+    quick = Path(__file__).resolve().parents[1] / "examples" / "ecodrive_quick.toml"
+    spec = load_sweep(_sweep(tmp_path, f'preset = "truck4"\nconfig = "{quick}"\n'))
+    units = plan(spec, tmp_path / "out")
+
+    def entry(name, time_s, time_error_pct=None):
+        e = {"energy_kwh": 20.0, "objective_kwh": 20.0, "shifts": 0, "time_s": time_s,
+             "saving_vs_cc_pct": 4.4, "gap_to_dp_pct": -3.9}
+        return {**e, "time_error_pct": time_error_pct} if time_error_pct is not None else e
+
+    for u in units:
+        ctrls = ({"cc": entry("cc", 900.0), "dp": entry("dp", 900.0, 0.01)}
+                 if u.kind == "baselines" else
+                 {"nn": entry("nn", 940.0, 4.4)})
+        u.result = {"ok": True, "results": {"routes": {"epa65": {"controllers": ctrls}}}}
+    table = rows(spec, units)
+    nn = [r for r in table if r["controller"] == "nn"]
+    assert len(nn) == 1 and nn[0]["saving_pct"] is None and nn[0]["gap_to_dp_pct"] is None
+    assert nn[0]["error"].startswith("not at cc's trip time: +4.40 %")
+    dp = next(r for r in table if r["controller"] == "dp")
+    assert dp["error"] == "" and dp["saving_pct"] == 4.4

@@ -22,6 +22,14 @@ AUTOSAR_FILES = {"swc.arxml.j2": "autosar/{p}_swc.arxml",
                  "rte_test.h.j2": "autosar/test_rte/Rte_{p}_swc.h",
                  "rte_test.c.j2": "autosar/test_rte/{p}_rte_test.c",
                  "swc_test.c.j2": "autosar/test_rte/{p}_swc_test.c"}
+# the eco-drive routine's runnable and self-test (its ports differ; the rest is shared)
+ECODRIVE_AUTOSAR_FILES = {{"swc.c.j2": "swc_ecodrive.c.j2",
+                           "swc_test.c.j2": "swc_ecodrive_test.c.j2"}.get(src, src): dst
+                          for src, dst in AUTOSAR_FILES.items()}
+
+
+def autosar_files(controller: str) -> dict[str, str]:
+    return ECODRIVE_AUTOSAR_FILES if controller == "ecodrive" else AUTOSAR_FILES
 ARXML = ("{p}_swc.arxml", "{p}_platform_types.arxml")
 PLATFORM = "/AUTOSAR_Platform/ImplementationDataTypes"
 # (name, bits, encoding, C declaration): the AUTOSAR platform types used
@@ -33,7 +41,8 @@ class Element:
     name: str
     type: str  # the implementation data type's path
     desc: str
-    window: bool  # an array of N float32 (else one sint32)
+    window: bool  # an array of N float32 (else one value of c_type)
+    c_type: str = "sint32"  # the platform type of one value (float32 for arrays)
 
 
 @dataclass(frozen=True)
@@ -56,16 +65,43 @@ class RteCall:
     port: str
     element: str
     read: bool
-    window: bool  # an array of N float32 (else one sint32, or the calibration struct)
+    window: bool  # an array of N float32 (else one c_type, or the calibration struct)
     kind: str  # Read, Write or Prm
+    c_type: str = "sint32"
 
     @property
     def name(self) -> str:
         return f"Rte_{self.kind}_{self.port}_{self.element}"
 
 
+def _ecodrive_ports(p: str, ifs: str, window: str, float32: str, sint32: str) -> list[Port]:
+    """The eco-drive routine's: the map's horizon, the speed now, the driver's set speed and
+    time weight and the gear in; the gear, the target speed and the status out."""
+    horizon = (Element("grade", window, "road grade of each step ahead, rise over run", True,
+                       "float32"),
+               Element("limit_mps", window, "speed limit at the end of each step ahead, m/s (0 "
+                       "at a stop)", True, "float32"))
+    driver = (Element("set_speed_mps", float32, "the driver's set speed, m/s", False,
+                      "float32"),
+              Element("time_weight_w", float32, "what a second of trip time is worth, W (the "
+                      "eco/time trade-off)", False, "float32"))
+    speed = (Element("speed", float32, "a speed, m/s", False, "float32"),)
+    gear = (Element("gear", sint32, "a gear, 0-based", False),)
+    return [Port("Horizon", True, f"{ifs}/{p}_HorizonIf", horizon),
+            Port("SpeedNow", True, f"{ifs}/{p}_SpeedIf", speed),
+            Port("Driver", True, f"{ifs}/{p}_DriverIf", driver),
+            Port("CurrentGear", True, f"{ifs}/{p}_GearIf", gear),
+            Port("NextGear", False, f"{ifs}/{p}_GearIf", gear),
+            Port("TargetSpeed", False, f"{ifs}/{p}_SpeedIf", speed),
+            Port("Status", False, f"{ifs}/{p}_StatusIf", (Element(
+                "status", sint32, "the call's status: 0 OK, 1 HELD, 2 SHIELDED, 3 STANDBY, "
+                "-1 ERR_ARG, -2 ERR_INTEGRITY", False),), init=1)]
+
+
 def autosar_context(ctx: dict) -> dict:
     """The component's names, ports and calls, for the ARXML, the runnable and the test RTE."""
+    if ctx["controller"] == "ecodrive":
+        return _context(ctx, eco=True)
     if ctx["measured"]:
         raise EcogearError(
             f"--autosar: the model was trained for the {ctx['preview']['model']} preview, which "
@@ -76,6 +112,10 @@ def autosar_context(ctx: dict) -> dict:
             f"--autosar: the DP's minimum dwell ({ctx['dwell']} steps) needs the held steps, "
             "which the component does not carry between calls yet (problem.min_dwell_s = 0, "
             "or the network)")
+    return _context(ctx, eco=False)
+
+
+def _context(ctx: dict, eco: bool) -> dict:
     p, n = ctx["prefix"], ctx["N"]
     pkg = f"/{p}"
     types, ifs = f"{pkg}/ImplementationDataTypes", f"{pkg}/PortInterfaces"
@@ -92,21 +132,24 @@ def autosar_context(ctx: dict) -> dict:
              Port("Status", False, f"{ifs}/{p}_StatusIf", (Element(
                  "status", sint32, "the call's status: 0 OK, 1 HELD, 2 SHIELDED, -1 ERR_ARG",
                  False),), init=1)]
+    if eco:
+        ports = _ecodrive_ports(p, ifs, window, f"{PLATFORM}/float32", sint32)
     # one port per interface but the gear's, which CurrentGear and NextGear share
     interfaces = list({port.interface: port for port in ports}.values())
     calls = [RteCall(port.name, e.name, port.required, e.window,
-                     "Read" if port.required else "Write")
+                     "Read" if port.required else "Write", e.c_type)
              for port in ports for e in port.elements]
     if ctx["calibration"]:
         calls.append(RteCall("Calibration", "cal", True, False, "Prm"))
     swc = f"{p}_swc"
     swc_path = f"{pkg}/SwComponentTypes/{swc}"
     sources = [f"{p}_swc.c", f"{p}_controller.c"]
-    if ctx["controller"] == "nn":
+    if ctx["controller"] != "dp":
         sources.append(f"{p}_weights.c")
-    what = ("the exact MPC of the gear choice, solved by dynamic programming"
-            if ctx["controller"] == "dp" else "a neural network trained on the MPC of the "
-            "gear choice")
+    what = {"dp": "the exact MPC of the gear choice, solved by dynamic programming",
+            "ecodrive": "a neural network trained on the eco-drive MPC (the speed within a "
+                        "band and the gear together, from the map's horizon)"}.get(
+        ctx["controller"], "a neural network trained on the MPC of the gear choice")
     return {
         "pkg": p, "types_pkg": types, "ifs_pkg": ifs, "window_type": f"{p}_Window",
         "float32": f"{PLATFORM}/float32", "sint32": sint32, "swc": swc, "swc_path": swc_path,
@@ -116,6 +159,10 @@ def autosar_context(ctx: dict) -> dict:
         "rte_calls": calls, "sources": sources, "what": what[0].upper() + what[1:],
         "platform_types": [{"name": a, "bits": b, "encoding": c, "native": d}
                            for a, b, c, d in PLATFORM_TYPES],
+        # the eco-drive runnable runs when the map's horizon arrives (every step of road),
+        # the gear-only ones on a timing event
+        "trigger": ({"port": "Horizon", "interface": f"{ifs}/{p}_HorizonIf",
+                     "element": "grade"} if eco else None),
     }
 
 

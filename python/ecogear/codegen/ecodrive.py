@@ -160,9 +160,10 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     """The eco-drive routine's files and their reuse stamp."""
     from ..errors import EcogearError
 
-    if calibration or "autosar" in formats:
-        raise EcogearError("--calibration, --autosar: not yet for an eco-drive model (generate "
-                           "the routine, link it as README's eco-drive section says)")
+    if calibration:
+        raise EcogearError("--calibration: not yet for an eco-drive model (the routine has no "
+                           "run-time parameters yet; generate it as README's eco-drive section "
+                           "says)")
     model, manifest, cfg, ir = load_network(model_dir, prefix)
     if ir.continuous != 1:
         raise EcogearError(f"{model_dir}/model.onnx: an eco-drive network has one continuous "

@@ -71,10 +71,10 @@ def render_files(ctx: dict, formats: Sequence[str] = ()) -> dict[str, str]:
         ctx = {**ctx, **fmu_context(ctx)}
         files.update(fmu_files(ctx["controller"]))
     if "autosar" in formats:
-        from .autosar import AUTOSAR_FILES, autosar_context
+        from .autosar import autosar_context, autosar_files
 
         ctx = {**ctx, **autosar_context(ctx)}
-        files.update(AUTOSAR_FILES)
+        files.update(autosar_files(ctx["controller"]))
     out = {dst.format(p=p): env.get_template(src).render(**ctx) for src, dst in files.items()}
     for name in CROSS:
         t = TARGETS[name]

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 from .sim import MissionResult
 
 TIME_TOL = 2e-4  # of the target trip time: the runs count as at it
+# A saving at equal trip time is reported as one only within this of the target (%): a
+# controller that cannot get there within the time weights searched is not comparable.
+EQUAL_TIME_PCT = 0.5
 MAX_RUNS = 12
 
 

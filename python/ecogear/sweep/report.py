@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..atomic import atomic_path, write_text
+from ..ecodrive.tradeoff import EQUAL_TIME_PCT
 from .engine import Unit
 from .spec import SweepSpec
 
@@ -74,6 +75,11 @@ def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
                        "gap_to_dp_pct": c.get("gap_to_dp_pct", 0.0 if name == "dp" else None),
                        "saving_pct": 0.0 if name == vs else saving, "saving_vs": vs or "",
                        "error": ""}
+                off = c.get("time_error_pct")  # calibrated to the baseline's trip time
+                if off is not None and abs(off) > EQUAL_TIME_PCT:  # no saving, no gap
+                    row.update(saving_pct=None, gap_to_dp_pct=None, error=(
+                        f"not at {vs}'s trip time: {off:+.2f} % at the time weight searched "
+                        f"closest ({c.get('time_weight_w', 0):.0f} W); no saving or gap"))
                 if name == "nn" and build:
                     row["instructions_per_call"] = build.get("instructions_per_call")
                     if not build.get("ok"):
