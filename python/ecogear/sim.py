@@ -32,6 +32,9 @@ class Controller(Protocol):
         """Gear (0-based) for the first step of the window."""
         ...
 
+    # Optional: prepare(problem) before a run, prepare(None) after it, for a controller that
+    # computes what it reads of the true trace for the whole run at once (eco-map, the rule).
+
 
 @dataclass
 class SimResult:
