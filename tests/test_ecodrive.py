@@ -309,3 +309,30 @@ def test_a_bad_eco_drive_config_is_one_line():
     bad = dataclasses.replace(cfg, ecodrive=dataclasses.replace(cfg.ecodrive, horizon_m=1234.0))
     with pytest.raises(EcogearError, match="ecodrive.horizon_m: must be 2 to 64 whole steps"):
         _validate(bad, "t.toml")
+
+
+def test_the_table_withholds_a_saving_off_cruise_controls_trip_time():
+    """A calibrated controller that no time weight brings within 0.5 % of cruise control's
+    trip time has no saving or gap in ecogear-eval's table (the quick recipe's network ends
+    about 7 % slower on epa65-return and once read as 6 % 'saved')."""
+    from ecogear.ecodrive.report import format_markdown
+
+    def entry(time_vs, saving, off=None):
+        e = {"objective_kwh": 20.0, "saving_vs_cc_pct": saving, "time_vs_cc_pct": time_vs,
+             "time_s": 900.0, "shifts": 0, "over_violations": 0, "under_violations": 0}
+        if off is not None:
+            e |= {"time_error_pct": off, "objective_at_cc_time_kwh": 19.0,
+                  "gap_to_dp_pct": -2.0, "time_weight_w": 9e4}
+        return e
+
+    res = {"routes": {"epa65": {"length_km": 20.1, "set_speed_kmh": 80.0, "controllers": {
+        "cc": entry(0.0, 0.0), "dp": entry(0.01, 0.7, 0.01), "nn": entry(6.9, 6.0, 6.9)}}}}
+    text = format_markdown(res)
+    rows = {ln.split(" | ")[0].lstrip("| "): ln.split(" | ") for ln in text.splitlines()
+            if ln.startswith("| ") and "controller" not in ln}
+    nn = next(v for k, v in rows.items() if "network" in k)
+    dp = next(v for k, v in rows.items() if "exact MPC" in k)
+    assert nn[2:5] == ["n/a", "n/a", "+6.900"] and dp[2] == "+0.700"
+    assert "n/a: no time weight searched brings the controller within 0.5 %" in text
+    res["routes"]["epa65"]["controllers"]["nn"] = entry(0.3, 0.5, 0.3)
+    assert "n/a" not in format_markdown(res)

@@ -14,6 +14,7 @@ from ..atomic import atomic_path
 from ..cycles import KMH
 from .mission import Mission
 from .sim import MissionResult
+from .tradeoff import EQUAL_TIME_PCT
 
 LABELS = {"cc": "cruise control + eco-map", "pcc": "PCC rule (VECTO-style) + eco-map",
           "nn-gearshift": "cruise control + gear-only network", "dp": "exact MPC (DP, 1.5 km)",
@@ -27,6 +28,7 @@ def _cell(e: dict, key: str, fmt: str) -> str:
 
 def format_markdown(res: dict[str, Any]) -> str:
     lines = []
+    missed = False
     for name, r in res["routes"].items():
         cc = r["controllers"]["cc"]
         lines += [f"**{name}** ({r['length_km']:.1f} km, set speed {r['set_speed_kmh']:g} km/h; "
@@ -41,11 +43,21 @@ def format_markdown(res: dict[str, Any]) -> str:
             extra = ""
             if "dp_at_same_time_saving_vs_cc_pct" in e:
                 extra = f" (dp at its time: {e['dp_at_same_time_saving_vs_cc_pct']:+.2f})"
+            saving = f"{e['saving_vs_cc_pct']:+.3f}{extra}"
+            gap = _cell(e, "gap_to_dp_pct", "+.3f")
+            off = e.get("time_error_pct")  # a calibrated controller's miss of cc's trip time
+            if off is not None and abs(off) > EQUAL_TIME_PCT:
+                saving = gap = "n/a"
+                missed = True
             lines.append(
-                f"| {LABELS.get(ctrl, ctrl)} | {obj:.4f} | {e['saving_vs_cc_pct']:+.3f}{extra} | "
-                f"{_cell(e, 'gap_to_dp_pct', '+.3f')} | {e['time_vs_cc_pct']:+.3f} | "
-                f"{e['shifts']} | {e['over_violations'] + e['under_violations']} | {lam} |")
+                f"| {LABELS.get(ctrl, ctrl)} | {obj:.4f} | {saving} | {gap} | "
+                f"{e['time_vs_cc_pct']:+.3f} | {e['shifts']} | "
+                f"{e['over_violations'] + e['under_violations']} | {lam} |")
         lines.append("")
+    if missed:
+        lines += [f"n/a: no time weight searched brings the controller within {EQUAL_TIME_PCT:g} "
+                  "% of cruise control's trip time (its own is beside it), so its energy is "
+                  "not comparable.", ""]
     return "\n".join(lines)
 
 
