@@ -221,6 +221,31 @@ def _addresses(text: str) -> dict[str, int]:
         text, re.S)}
 
 
+def a2ltool_addresses(a2l: Path, elf: Path, tmp_path: Path) -> dict[str, int]:
+    """The A2L's addresses, after `a2ltool --check` finds no problem in it and in its update
+    from the ELF (a2ltool's own DWARF reader), which must leave every address as it was."""
+    r = subprocess.run([str(A2LTOOL), "--check", str(a2l)], capture_output=True, text=True)
+    assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr, r.stdout + r.stderr
+    upd = tmp_path / "updated.a2l"
+    r = subprocess.run([str(A2LTOOL), str(a2l), "--elffile", str(elf), "--update", "--output",
+                        str(upd)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([str(A2LTOOL), "--check", str(upd)], capture_output=True, text=True)
+    assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr
+    ours = _addresses(a2l.read_text())
+    assert _addresses(upd.read_text()) == ours
+    return ours
+
+
+def a2l_measurements(db) -> dict[str, tuple[int, str, int]]:
+    """pya2ldb's MEASUREMENTs: name -> (address, datatype, array size)."""
+    from pya2l import model
+
+    return {m.name: (m.ecu_address.address, m.datatype,
+                     m.matrix_dim.numbers[0] if m.matrix_dim else 1)
+            for m in db.query(model.Measurement).all()}
+
+
 @pytest.fixture(scope="module")
 def dwell_config(tmp_path_factory) -> Path:
     cfg = tmp_path_factory.mktemp("dwell") / "dwell.toml"
@@ -246,18 +271,9 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
                     "--target", "arm", "--out", str(out), "--build", "--calibration", "--a2l")
         assert r.returncode == 0, r.stderr
     a2l, elf = out / "ecogear.a2l", out / "build" / "ecogear_ecu_task"
-    r = subprocess.run([str(A2LTOOL), "--check", str(a2l)], capture_output=True, text=True)
-    assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr, r.stdout + r.stderr
-    # after an address update from the ELF (a2ltool's own DWARF reader): the same addresses
-    upd = tmp_path / "updated.a2l"
-    r = subprocess.run([str(A2LTOOL), str(a2l), "--elffile", str(elf), "--update", "--output",
-                        str(upd)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    r = subprocess.run([str(A2LTOOL), "--check", str(upd)], capture_output=True, text=True)
-    assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr
-    ours = _addresses(a2l.read_text())
+    ours = a2ltool_addresses(a2l, elf, tmp_path)
     # the measurement's 5, the page's fields and its CRC word
-    assert _addresses(upd.read_text()) == ours and len(ours) == 5 + cal_size // 4 + 1
+    assert len(ours) == 5 + cal_size // 4 + 1
     # pya2ldb: every name, address, type and size, against the ELF
     import pya2l
     from pya2l import model
@@ -268,10 +284,7 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
                for f in struct_fields(elf, "ecogear_calibration")}
     fields |= {f"ecogear_calibration_check.{f.name}": f
                for f in struct_fields(elf, "ecogear_calibration_check")}
-    seen = {}
-    for m in db.query(model.Measurement).all():
-        seen[m.name] = (m.ecu_address.address, m.datatype,
-                        m.matrix_dim.numbers[0] if m.matrix_dim else 1)
+    seen = a2l_measurements(db)
     for c in db.query(model.Characteristic).all():
         layout = db.query(model.RecordLayout).filter(model.RecordLayout.name == c.deposit).one()
         seen[c.name] = (c.address, layout.fnc_values.datatype, 1)

@@ -10,8 +10,6 @@ from __future__ import annotations
 import ctypes
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,10 +20,9 @@ from ecogear.ecodrive.harness import EcoCLib
 from ecogear.ecodrive.mission import band
 
 from .conftest import _need_cross_tools, run_cli
+from .test_a2l import a2l_measurements, a2ltool_addresses
 
 pytestmark = pytest.mark.slow
-
-A2LTOOL = Path(sys.executable).parent / "a2ltool"
 
 
 def _meas_type(gears: int) -> type:
@@ -90,13 +87,6 @@ def test_step_meas_measures_the_decision(eco_model, eco_host):
     assert f(None, None, 20.0, set_speed, time_w, 1, None, None, None) == -1  # ERR_ARG
 
 
-def _addresses(text: str) -> dict[str, int]:
-    import re
-
-    return {m[1]: int(m[2], 16) for m in re.finditer(
-        r"/begin MEASUREMENT (\S+) .*?ECU_ADDRESS 0x([0-9A-Fa-f]+)", text, re.S)}
-
-
 def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
         eco_model, tmp_path):
     _need_cross_tools()
@@ -105,22 +95,13 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
                 str(out), "--build", "--a2l")
     assert r.returncode == 0, r.stderr
     a2l, elf = out / "ecogear.a2l", out / "build" / "ecogear_ecu_task"
-    r = subprocess.run([str(A2LTOOL), "--check", str(a2l)], capture_output=True, text=True)
-    assert r.returncode == 0 and "No problems found" in r.stdout + r.stderr, r.stdout + r.stderr
-    upd = tmp_path / "updated.a2l"
-    r = subprocess.run([str(A2LTOOL), str(a2l), "--elffile", str(elf), "--update", "--output",
-                        str(upd)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    ours = _addresses(a2l.read_text())
-    assert _addresses(upd.read_text()) == ours and len(ours) == 8
+    assert len(a2ltool_addresses(a2l, elf, tmp_path)) == 8
     import pya2l
     from pya2l import model
 
     db = pya2l.import_a2l(str(a2l), in_memory=True)
     fields = {f"{MEAS_SYMBOL}.{f.name}": f for f in struct_fields(elf, MEAS_SYMBOL)}
-    seen = {m.name: (m.ecu_address.address, m.datatype,
-                     m.matrix_dim.numbers[0] if m.matrix_dim else 1)
-            for m in db.query(model.Measurement).all()}
+    seen = a2l_measurements(db)
     assert seen == {k: (f.address, f.datatype, f.count) for k, f in fields.items()}
     s = setup_of(json.loads((eco_model / "manifest.json").read_text()), eco_model, None)
     g = s.vehicle.num_gears

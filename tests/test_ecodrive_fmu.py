@@ -22,18 +22,14 @@ from ecogear.ecodrive.harness import EcoCController
 from ecogear.ecodrive.mission import Mission
 from ecogear.ecodrive.sim import Decision, Observation, simulate
 
-from .conftest import run_cli
+from .conftest import _generate
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def eco_fmu(eco_model, tmp_path_factory):
-    out = tmp_path_factory.mktemp("eco_fmu") / "gen"
-    r = run_cli("ecogear-codegen", "--model", str(eco_model), "--target", "fmu", "--out",
-                str(out), "--build")
-    assert r.returncode == 0, r.stderr
-    return out
+    return _generate(eco_model, tmp_path_factory, "fmu")  # the host build + the FMU
 
 
 class FMUMaster:
@@ -75,7 +71,7 @@ class FMUMaster:
                   self.time_w]
         self.fmu.setReal([self.vr[n] for n in names], [float(v) for v in values])
         self.fmu.setInteger([self.vr["current_gear"]], [obs.gear + 1])
-        dt = 50.0 / max(obs.speed, 1.0)
+        dt = obs.mission.step_m / max(obs.speed, 1.0)  # the time the step takes
         self.fmu.doStep(currentCommunicationPoint=self.t, communicationStepSize=dt)
         self.t += dt
         st, gear = self.fmu.getInteger([self.vr["status"], self.vr["next_gear"]])

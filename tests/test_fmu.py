@@ -18,7 +18,7 @@ from ecogear.harness import CLib
 from ecogear.problem import CycleProblem
 from ecogear.vehicle import Vehicle
 
-from .conftest import run_cli
+from .conftest import _generate, run_cli
 
 N = 8
 WINDOW = [f"speed_mps[{k}]" for k in range(1, N + 1)] + \
@@ -28,11 +28,7 @@ GRADES = [f"grade[{k}]" for k in range(1, N + 1)]
 
 @pytest.fixture(scope="module")
 def fmu_out(trained_model, tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmu") / "gen"
-    r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "fmu", "--out",
-                str(out), "--build")
-    assert r.returncode == 0, r.stderr
-    return out
+    return _generate(trained_model, tmp_path_factory, "fmu")  # the host build + the FMU
 
 
 def _signals(problem: CycleProblem, gears: np.ndarray,

@@ -74,9 +74,24 @@ class RteCall:
         return f"Rte_{self.kind}_{self.port}_{self.element}"
 
 
-def _ecodrive_ports(p: str, ifs: str, window: str, float32: str, sint32: str) -> list[Port]:
-    """The eco-drive routine's: the map's horizon, the speed now, the driver's set speed and
-    time weight and the gear in; the gear, the target speed and the status out."""
+def _ports(eco: bool, p: str, n: int, ifs: str, window: str) -> list[Port]:
+    """The gear-only routines': the preview window and the gear in, the gear and the status
+    out. The eco-drive routine's: the map's horizon, the speed now, the driver's set speed
+    and time weight and the gear in; the gear, the target speed and the status out."""
+    float32, sint32 = f"{PLATFORM}/float32", f"{PLATFORM}/sint32"
+    gear = (Element("gear", sint32, "a gear, 0-based", False),)
+    gears = [Port("CurrentGear", True, f"{ifs}/{p}_GearIf", gear),
+             Port("NextGear", False, f"{ifs}/{p}_GearIf", gear)]
+    if not eco:
+        preview = (Element("speed_mps", window,
+                           f"speed at the start of each step, m/s ({n} steps)", True),
+                   Element("accel_mps2", window, "acceleration over each step, m/s2", True),
+                   Element("grade", window, "road grade of each step, rise over run (from the "
+                           "map; 0 on a flat road)", True))
+        return [Port("Preview", True, f"{ifs}/{p}_PreviewIf", preview), *gears,
+                Port("Status", False, f"{ifs}/{p}_StatusIf", (Element(
+                    "status", sint32, "the call's status: 0 OK, 1 HELD, 2 SHIELDED, -1 ERR_ARG",
+                    False),), init=1)]
     horizon = (Element("grade", window, "road grade of each step ahead, rise over run", True,
                        "float32"),
                Element("limit_mps", window, "speed limit at the end of each step ahead, m/s (0 "
@@ -86,12 +101,9 @@ def _ecodrive_ports(p: str, ifs: str, window: str, float32: str, sint32: str) ->
               Element("time_weight_w", float32, "what a second of trip time is worth, W (the "
                       "eco/time trade-off)", False, "float32"))
     speed = (Element("speed", float32, "a speed, m/s", False, "float32"),)
-    gear = (Element("gear", sint32, "a gear, 0-based", False),)
     return [Port("Horizon", True, f"{ifs}/{p}_HorizonIf", horizon),
             Port("SpeedNow", True, f"{ifs}/{p}_SpeedIf", speed),
-            Port("Driver", True, f"{ifs}/{p}_DriverIf", driver),
-            Port("CurrentGear", True, f"{ifs}/{p}_GearIf", gear),
-            Port("NextGear", False, f"{ifs}/{p}_GearIf", gear),
+            Port("Driver", True, f"{ifs}/{p}_DriverIf", driver), gears[0], gears[1],
             Port("TargetSpeed", False, f"{ifs}/{p}_SpeedIf", speed),
             Port("Status", False, f"{ifs}/{p}_StatusIf", (Element(
                 "status", sint32, "the call's status: 0 OK, 1 HELD, 2 SHIELDED, 3 STANDBY, "
@@ -100,8 +112,7 @@ def _ecodrive_ports(p: str, ifs: str, window: str, float32: str, sint32: str) ->
 
 def autosar_context(ctx: dict) -> dict:
     """The component's names, ports and calls, for the ARXML, the runnable and the test RTE."""
-    if ctx["controller"] == "ecodrive":
-        return _context(ctx, eco=True)
+    eco = ctx["controller"] == "ecodrive"
     if ctx["measured"]:
         raise EcogearError(
             f"--autosar: the model was trained for the {ctx['preview']['model']} preview, which "
@@ -112,28 +123,11 @@ def autosar_context(ctx: dict) -> dict:
             f"--autosar: the DP's minimum dwell ({ctx['dwell']} steps) needs the held steps, "
             "which the component does not carry between calls yet (problem.min_dwell_s = 0, "
             "or the network)")
-    return _context(ctx, eco=False)
-
-
-def _context(ctx: dict, eco: bool) -> dict:
-    p, n = ctx["prefix"], ctx["N"]
+    p = ctx["prefix"]
     pkg = f"/{p}"
     types, ifs = f"{pkg}/ImplementationDataTypes", f"{pkg}/PortInterfaces"
     window, sint32 = f"{types}/{p}_Window", f"{PLATFORM}/sint32"
-    preview = (Element("speed_mps", window, f"speed at the start of each step, m/s ({n} steps)",
-                       True),
-               Element("accel_mps2", window, "acceleration over each step, m/s2", True),
-               Element("grade", window, "road grade of each step, rise over run (from the map; "
-                       "0 on a flat road)", True))
-    gear = (Element("gear", sint32, "a gear, 0-based", False),)
-    ports = [Port("Preview", True, f"{ifs}/{p}_PreviewIf", preview),
-             Port("CurrentGear", True, f"{ifs}/{p}_GearIf", gear),
-             Port("NextGear", False, f"{ifs}/{p}_GearIf", gear),
-             Port("Status", False, f"{ifs}/{p}_StatusIf", (Element(
-                 "status", sint32, "the call's status: 0 OK, 1 HELD, 2 SHIELDED, -1 ERR_ARG",
-                 False),), init=1)]
-    if eco:
-        ports = _ecodrive_ports(p, ifs, window, f"{PLATFORM}/float32", sint32)
+    ports = _ports(eco, p, ctx["N"], ifs, window)
     # one port per interface but the gear's, which CurrentGear and NextGear share
     interfaces = list({port.interface: port for port in ports}.values())
     calls = [RteCall(port.name, e.name, port.required, e.window,

@@ -55,17 +55,19 @@ def fmu_context(ctx: dict) -> dict:
     variables = [_var(name, i + 1, "Real", "input", "0.0", desc)
                  for i, (name, desc) in enumerate(reals)]
     r = len(variables)
-    variables += [
-        _var("current_gear", r + 1, "Integer", "input", "1", "gear engaged now, 1-based"),
-        _var("next_gear", r + 2, "Integer", "output", "1",
-             "gear for the next step, 1-based (kept when status < 0)"),
-        _var("status", r + 3, "Integer", "output", "0",
-             "the C status: 0 OK, 1 HELD (an input out of range: current gear kept), "
-             "2 SHIELDED, -1 ERR_ARG (current_gear out of range)"),
-    ]
+    variables += _integers(r + 1, "gear for the next step, 1-based (kept when status < 0)",
+                           "the C status: 0 OK, 1 HELD (an input out of range: current gear "
+                           "kept), 2 SHIELDED, -1 ERR_ARG (current_gear out of range)")
     return {"fmu_vars": variables, "fmu_reals": variables[:r],
             # the DP under a minimum dwell counts the held steps itself
             "dwell_fmu": ctx["controller"] == "dp" and ctx["D"] > 1, **_common(ctx)}
+
+
+def _integers(vr: int, next_gear: str, status: str) -> list[dict]:
+    """current_gear, next_gear and status from value reference vr on (their descriptions)."""
+    return [_var("current_gear", vr, "Integer", "input", "1", "gear engaged now, 1-based"),
+            _var("next_gear", vr + 1, "Integer", "output", "1", next_gear),
+            _var("status", vr + 2, "Integer", "output", "0", status)]
 
 
 def _common(ctx: dict) -> dict:
@@ -96,15 +98,12 @@ def _ecodrive_context(ctx: dict) -> dict:
     variables.append(_var("target_speed_mps", r + 1, "Real", "output", "0.0",
                           "the speed to reach at the end of the step, m/s (held on HELD and "
                           "ERR_INTEGRITY, kept on STANDBY and ERR_ARG)"))
-    variables += [
-        _var("current_gear", r + 2, "Integer", "input", "1", "gear engaged now, 1-based"),
-        _var("next_gear", r + 3, "Integer", "output", "1",
-             "gear for the next step, 1-based (kept on STANDBY and when status < 0)"),
-        _var("status", r + 4, "Integer", "output", "0",
-             "the C status: 0 OK, 1 HELD (an input out of range: gear kept, speed held), "
-             "2 SHIELDED, 3 STANDBY (no authority: the driver drives), -1 ERR_ARG "
-             "(current_gear out of range), -2 ERR_INTEGRITY (the weights' check failed)"),
-    ]
+    variables += _integers(r + 2, "gear for the next step, 1-based (kept on STANDBY and when "
+                           "status < 0)",
+                           "the C status: 0 OK, 1 HELD (an input out of range: gear kept, speed "
+                           "held), 2 SHIELDED, 3 STANDBY (no authority: the driver drives), -1 "
+                           "ERR_ARG (current_gear out of range), -2 ERR_INTEGRITY (the weights' "
+                           "check failed)")
     return {"fmu_vars": variables, "fmu_reals": variables[:r + 1], "fmu_real_inputs": r,
             "fmu_real_start": ", ".join(f"{float(v['start'])!r}" for v in variables[:r + 1]),
             "dwell_fmu": False, **_common(ctx)}

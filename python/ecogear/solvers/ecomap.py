@@ -61,7 +61,8 @@ class EcoMapTable:
             weakref.WeakKeyDictionary()
 
     def cell(self, speed: float, force: float) -> np.ndarray:
-        """The gears' power in the cell nearest to (speed, force)."""
+        """The gears' power in the cell nearest to (speed, force). Plain Python arithmetic:
+        the eco-drive driver model calls it every step (cells() is for whole cycles)."""
         i = min(max(round(speed / (SPEED_CELL_KMH * KMH)), 0), len(self.speeds) - 1)
         j = min(max(round(force / (FORCE_CELL * self.weight)) + len(self.forces) // 2, 0),
                 len(self.forces) - 1)
@@ -80,16 +81,23 @@ class EcoMapTable:
         ones where none of them is in the map), as decide() computes it step by step."""
         out = self._steps.get(problem)
         if out is None:
-            n, veh = problem.num_steps, problem.vehicle
-            v0, a0 = problem.speed[:n], problem.accel[:n]
-            v_mid = 0.5 * (v0 + np.maximum(v0 + a0 * veh.cfg.problem.dt_s, 0.0))
-            force = veh.wheel_force(v_mid, a0, problem.grade[:n])
+            n = problem.num_steps
+            v_mid, force = demand(problem.vehicle, problem.speed[:n], problem.accel[:n],
+                                  problem.grade[:n])
             allowed = problem.table.allowed[:n]
             out = np.where(allowed, self.cells(v_mid, force), np.inf)
             none = ~np.isfinite(out).any(axis=1)
             out[none] = np.where(allowed[none], 0.0, np.inf)
             self._steps[problem] = out
         return out
+
+
+def demand(vehicle: Vehicle, v0: np.ndarray, a0: np.ndarray,
+           grade: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mid-step speed and the wheel force the driver asks for, of steps starting at v0
+    with acceleration a0 (the end speed not below 0)."""
+    v_mid = 0.5 * (v0 + np.maximum(v0 + a0 * vehicle.cfg.problem.dt_s, 0.0))
+    return v_mid, vehicle.wheel_force(v_mid, a0, grade)
 
 
 class EcoMapController:
@@ -113,12 +121,10 @@ class EcoMapController:
             self.restart()
         if self._powers is not None:
             return self._choose(self._powers[window.t], window.table.allowed[0], gear)
-        v0, a0 = float(window.speed_mps[0]), float(window.accel_mps2[0])
-        dt = self.vehicle.cfg.problem.dt_s
-        v_mid = 0.5 * (v0 + max(v0 + a0 * dt, 0.0))
-        force = float(self.vehicle.wheel_force(np.array(v_mid), np.array(a0),
-                                               np.array(float(window.grade[0]))))
-        return self.choose(v_mid, force, window.table.allowed[0], gear)
+        v_mid, force = demand(self.vehicle, np.asarray(window.speed_mps[0], float),
+                              np.asarray(window.accel_mps2[0], float),
+                              np.asarray(window.grade[0], float))
+        return self.choose(float(v_mid), float(force), window.table.allowed[0], gear)
 
     def restart(self) -> None:
         """A new run: the debounce starts over."""
