@@ -507,6 +507,11 @@ def _validate(cfg: Config, src: str, check_files: bool = True) -> None:
 
 def _validate_ecodrive(cfg: Config, src: str) -> None:
     e = cfg.ecodrive
+    if cfg.problem.min_dwell_s > 0:  # refused, not ignored: no part of it would honour it
+        raise EcogearError(f"{src}: problem.min_dwell_s: the eco-drive problem has no minimum "
+                           f"dwell yet (its DP, network and routine would ignore "
+                           f"{cfg.problem.min_dwell_s:g} s); set it to 0 and limit shifts "
+                           "with problem.shift_cost_j")
     steps = e.horizon_m / e.step_m
     if abs(steps - round(steps)) > 1e-9 or not 2 <= round(steps) <= 64:
         raise EcogearError(f"{src}: ecodrive.horizon_m: must be 2 to 64 whole steps of "
