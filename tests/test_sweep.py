@@ -195,8 +195,9 @@ def test_the_bundled_sweep_files_are_valid(path):
 
 def test_an_eco_drive_sweep_plans_the_problems_own_units(tmp_path):
     """The sweep does not branch on the problem: an eco-drive base gets its baselines (cruise
-    control, the PCC rule, dp), no preview, and the network's evaluation beside cruise
-    control and dp (its equal trip time, its gap)."""
+    control, the PCC rule, dp), no preview, and the network's evaluation alone: cruise
+    control (its equal trip time) runs in it anyway, and dp (its gap) once per cell with the
+    baselines, not once per seed."""
     from ecogear.sweep.engine import TRAINED, plan
 
     quick = Path(__file__).resolve().parents[1] / "examples" / "ecodrive_quick.toml"
@@ -209,7 +210,13 @@ def test_an_eco_drive_sweep_plans_the_problems_own_units(tmp_path):
     kinds = [u.kind for u in units]
     assert kinds == ["train"] * 4 + ["baselines"] * 2 + ["network"] * 4
     net = [u for u in units if u.kind == "network"]
-    assert all(u.args[3] == ["nn", "cc", "dp"] and u.args[5] is TRAINED for u in net)
+    assert all(u.args[3] == ["nn"] and u.args[5] is TRAINED for u in net)
+    assert all(u.args[3] == ["cc", "pcc", "dp"] for u in units if u.kind == "baselines")
+    # baselines without the exact MPC: it still runs once per cell, for the networks' gap
+    lean = load_sweep(_sweep(tmp_path, f'preset = "truck4"\nconfig = "{quick}"\n'
+                                       'baselines = ["cc"]\n'))
+    assert [u.args[3] for u in plan(lean, tmp_path / "o2") if u.kind == "baselines"] == [
+        ["cc", "dp"]]
     assert {u.needs.record for u in net} == {u.record for u in units if u.kind == "train"}
     assert len({u.record for u in units}) == len(units)  # every unit its own digest
     with pytest.raises(EcogearError, match="previews: the ecodrive problem takes no speed"):
@@ -244,3 +251,11 @@ def test_a_network_off_the_baselines_trip_time_has_no_saving(tmp_path):
     assert nn[0]["error"].startswith("not at cc's trip time: +4.40 %")
     dp = next(r for r in table if r["controller"] == "dp")
     assert dp["error"] == "" and dp["saving_pct"] == 4.4
+    # at cc's trip time the network's gap is to its cell's dp, at that time
+    for u in units:
+        c = u.result["results"]["routes"]["epa65"]["controllers"]
+        for name, at in (("nn", 20.3), ("dp", 20.0)):
+            if name in c:
+                c[name].update(time_error_pct=0.01, objective_at_cc_time_kwh=at)
+    nn = [r for r in rows(spec, units) if r["controller"] == "nn"]
+    assert nn[0]["error"] == "" and nn[0]["gap_to_dp_pct"] == pytest.approx(1.5)

@@ -52,13 +52,16 @@ def plan(spec: SweepSpec, out: Path) -> list[Unit]:
     todo: list[Unit] = []
     for cell in spec.cells:
         problem = of_config(cell.cfg)
+        # the networks are measured against the reference (dp), which does not depend on the
+        # seed: it runs once per cell, beside the baselines (the table shows the baselines)
+        against = [*spec.baselines, *(r for r in problem.reference if r not in spec.baselines)]
         for preview in spec.previews:
             c = cell.cfg if preview is None else _with_preview(cell.cfg, preview)
             key = unit_digest("baselines", config=c.digest(), cycles=spec.cycles,
-                              controllers=spec.baselines)
+                              controllers=against)
             rec = out / "evals" / f"{key}.json"
             todo.append(Unit("baselines", cell.index, None, preview, rec, units.eval_unit,
-                             (c.to_dict(), c.base_dir, spec.cycles, spec.baselines, preview,
+                             (c.to_dict(), c.base_dir, spec.cycles, against, preview,
                               None, str(rec))))
             for seed in spec.seeds:
                 s = _with_seed(c, seed)
@@ -68,12 +71,11 @@ def plan(spec: SweepSpec, out: Path) -> list[Unit]:
                 train = Unit("train", cell.index, seed, preview, rec, units.train_unit,
                              (sd, s.base_dir, str(out / "models" / mkey)))
                 todo.append(train)
-                key = unit_digest("network", model=mkey, cycles=spec.cycles,
-                                  reference=problem.reference)
+                key = unit_digest("network", model=mkey, cycles=spec.cycles)
                 rec = out / "evals" / f"{key}.json"
                 todo.append(Unit("network", cell.index, seed, preview, rec, units.eval_unit,
-                                 (sd, s.base_dir, spec.cycles, ["nn", *problem.reference],
-                                  preview, TRAINED, str(rec)), needs=train))
+                                 (sd, s.base_dir, spec.cycles, ["nn"], preview, TRAINED,
+                                  str(rec)), needs=train))
                 if spec.target:
                     key = unit_digest("build", model=mkey, target=spec.target)
                     rec = out / "builds" / f"{key}.json"

@@ -41,7 +41,8 @@ def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
     cells = {c.index: c for c in spec.cells}
     vs = saving_baseline(spec)
     builds = {(u.cell, u.seed, u.preview): u.result for u in todo if u.kind == "build"}
-    key = of_config(spec.cells[0].cfg).entries_key
+    problem = of_config(spec.cells[0].cfg)
+    key, gap_field = problem.entries_key, problem.gap_field
     baselines = {(u.cell, u.preview): u.result["results"][key] for u in todo
                  if u.kind == "baselines" and u.result and u.result["ok"]}
     for u in todo:
@@ -59,7 +60,8 @@ def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
         keep = ("nn",) if u.kind == "network" else tuple(spec.baselines)
         ref = baselines.get((u.cell, u.preview), {})
         for route, entry in res["results"][key].items():
-            against = ref.get(route, {}).get("controllers", {}).get(vs)
+            cell_runs = ref.get(route, {}).get("controllers", {})
+            against, dp = cell_runs.get(vs), cell_runs.get("dp")
             for name, c in entry["controllers"].items():
                 if name not in keep:
                     continue
@@ -72,7 +74,8 @@ def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
                        "energy_kwh": c["energy_kwh"], "objective_kwh": c["objective_kwh"],
                        "shifts": c["shifts"],
                        "trip_time_s": c.get("time_s", entry.get("duration_s")),
-                       "gap_to_dp_pct": c.get("gap_to_dp_pct", 0.0 if name == "dp" else None),
+                       "gap_to_dp_pct": (_gap(c, dp, gap_field) if u.kind == "network" else
+                                         c.get("gap_to_dp_pct", 0.0 if name == "dp" else None)),
                        "saving_pct": 0.0 if name == vs else saving, "saving_vs": vs or "",
                        "error": ""}
                 off = c.get("time_error_pct")  # calibrated to the baseline's trip time
@@ -86,6 +89,16 @@ def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
                         row["error"] = f"build: {build.get('error')}"
                 out.append(row)
     return out
+
+
+def _gap(c: dict, dp: dict | None, field: str) -> float | None:
+    """A network's gap to its cell's exact MPC (the baselines unit's dp), on the problem's
+    field; None without a dp run."""
+    from ..evaluate import pct_above
+
+    if dp is None or c.get(field) is None or dp.get(field) is None:
+        return None
+    return pct_above(c[field], dp[field])
 
 
 def write_csv(path: Path, table: list[dict[str, Any]]) -> None:
