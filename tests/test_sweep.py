@@ -77,6 +77,20 @@ def test_the_cli_refuses_a_bad_cell_in_one_line_before_any_work(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_the_local_ray_runs_its_workers_at_normal_priority(monkeypatch):
+    """Ray starts workers at nice 15; a local sweep's units would then yield to anything
+    else running (ecogear-sweep starts its local Ray with RAY_worker_niceness=0, unless the
+    user set it)."""
+    from ecogear.sweep.engine import WORKER_NICENESS, _ray_env
+
+    monkeypatch.delenv(WORKER_NICENESS, raising=False)
+    _ray_env()
+    assert os.environ[WORKER_NICENESS] == "0"
+    monkeypatch.setenv(WORKER_NICENESS, "10")
+    _ray_env()
+    assert os.environ[WORKER_NICENESS] == "10"
+
+
 def test_the_cli_refuses_an_address_where_no_cluster_listens(tmp_path):
     path = _sweep(tmp_path, 'seeds = [0]\n')
     r = run_cli("ecogear-sweep", str(path), "--out", str(tmp_path / "out"), "--address",
@@ -93,7 +107,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-RAY_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_MODE": "token"}
+# a head for the work, as docs/sweeps.md starts one: workers at normal priority (Ray's
+# default, nice 15, starves them beside the suite's other worker: 334 s instead of 32 s)
+RAY_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_MODE": "token",
+           "RAY_worker_niceness": "0"}
 
 
 @pytest.fixture
@@ -124,8 +141,13 @@ epochs = 2
 """
 
 
-def _kill_first_training(proc: subprocess.Popen, timeout: float = 300) -> int:
-    """SIGKILL the first Ray worker seen running a training (its title ray::ecogear-train)."""
+def _niceness(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+
+
+def _kill_first_training(proc: subprocess.Popen, timeout: float = 300) -> tuple[int, int]:
+    """SIGKILL the first Ray worker seen running a training (its title ray::ecogear-train);
+    its pid and niceness."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout and proc.poll() is None:
         out = subprocess.run(["pgrep", "-f", "ray::ecogear-train"], capture_output=True,
@@ -134,8 +156,9 @@ def _kill_first_training(proc: subprocess.Popen, timeout: float = 300) -> int:
             time.sleep(2)  # mid-training, not at its start
             try:
                 if b"ecogear-train" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    nice = _niceness(pid)
                     os.kill(pid, signal.SIGKILL)
-                    return pid
+                    return pid, nice
             except (FileNotFoundError, ProcessLookupError):
                 pass  # that training finished meanwhile
         time.sleep(0.5)
@@ -151,11 +174,11 @@ def test_a_sweep_on_a_ray_head_survives_a_killed_worker_and_resumes(ray_head, tm
                     "--no-progress")
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env)
-    killed = _kill_first_training(proc)
+    killed, nice = _kill_first_training(proc)
     stdout, stderr = proc.communicate(timeout=900)
     # the infeasible cells (3 kW cannot drive NEDC) fail, the others complete
     assert proc.returncode == 1, stdout + stderr
-    assert killed > 0
+    assert killed > 0 and nice == 0  # the head's workers at normal priority
     with open(out / "results.csv") as f:
         table = list(csv.DictReader(f))
     keys = [(r["cell"], r["seed"], r["route"], r["controller"]) for r in table]

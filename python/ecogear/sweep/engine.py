@@ -94,11 +94,17 @@ def _with_preview(cfg: Any, preview: str) -> Any:
     return dataclasses.replace(cfg, preview=dataclasses.replace(cfg.preview, model=preview))
 
 
+WORKER_NICENESS = "RAY_worker_niceness"  # Ray's own name (lower case: its config key)
+
+
 def _ray_env() -> None:
     """What a Ray head on this kind of machine needs, for the driver too (README): bind to
-    loopback, token authentication."""
+    loopback, token authentication; and for the local Ray, workers at the driver's priority
+    (Ray starts them at nice 15, so beside any other work a sweep's units got a sliver of
+    the CPU: the suite's Ray test took 401 s instead of 32 s beside two busy processes)."""
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     os.environ.setdefault("RAY_AUTH_MODE", "token")
+    os.environ.setdefault(WORKER_NICENESS, "0")
 
 
 def check_address(address: str) -> None:
