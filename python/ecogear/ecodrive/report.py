@@ -14,7 +14,7 @@ from ..atomic import atomic_path
 from ..cycles import KMH
 from .mission import Mission
 from .sim import MissionResult
-from .tradeoff import EQUAL_TIME_PCT
+from .tradeoff import EQUAL_TIME_PCT, off_trip_time
 
 LABELS = {"cc": "cruise control + eco-map", "pcc": "PCC rule (VECTO-style) + eco-map",
           "nn-gearshift": "cruise control + gear-only network", "dp": "exact MPC (DP, 1.5 km)",
@@ -45,8 +45,7 @@ def format_markdown(res: dict[str, Any]) -> str:
                 extra = f" (dp at its time: {e['dp_at_same_time_saving_vs_cc_pct']:+.2f})"
             saving = f"{e['saving_vs_cc_pct']:+.3f}{extra}"
             gap = _cell(e, "gap_to_dp_pct", "+.3f")
-            off = e.get("time_error_pct")  # a calibrated controller's miss of cc's trip time
-            if off is not None and abs(off) > EQUAL_TIME_PCT:
+            if off_trip_time(e) is not None:
                 saving = gap = "n/a"
                 missed = True
             lines.append(

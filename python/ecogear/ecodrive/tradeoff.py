@@ -23,6 +23,14 @@ EQUAL_TIME_PCT = 0.5
 MAX_RUNS = 12
 
 
+def off_trip_time(entry: dict) -> float | None:
+    """A calibrated controller's miss of the target trip time in % (its evaluation entry's
+    time_error_pct) where it exceeds EQUAL_TIME_PCT, so its saving and gap are not
+    comparable; None where it is at the time (or was not calibrated)."""
+    off = entry.get("time_error_pct")
+    return off if off is not None and abs(off) > EQUAL_TIME_PCT else None
+
+
 @dataclass(frozen=True)
 class Calibrated:
     time_w: float  # the λ of the run kept

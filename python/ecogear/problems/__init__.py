@@ -40,14 +40,12 @@ class Problem:
     bench: Callable[..., dict]
     bench_table: Callable[..., str]
     # ecogear-sweep: the baselines it evaluates beside the network by default, the one whose
-    # saving is its headline, the controllers the networks' figures are measured against
-    # (their gap to the exact MPC; the eco-drive's equal trip time), evaluated once per cell
-    # with the baselines, not once per seed, and the entries' field the gap compares (the
-    # eco-drive's objective at cruise control's trip time), the results' key of the cycles
-    # or routes, and whether the problem takes a speed preview (training and evaluation)
+    # saving is its headline, the entries' field a network's gap to the exact MPC compares
+    # (the eco-drive's objective at cruise control's trip time), the results' key of the
+    # cycles or routes, and whether the problem takes a speed preview (training and
+    # evaluation)
     sweep_baselines: tuple[str, ...] = ()
     headline: str = ""
-    reference: tuple[str, ...] = ()
     gap_field: str = "objective_kwh"
     entries_key: str = "cycles"
     has_preview: bool = True

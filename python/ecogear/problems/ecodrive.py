@@ -93,6 +93,6 @@ DEFAULT_CONTROLLERS = ("cc", "pcc", "dp", "dp-route")
 PROBLEM = Problem("ecodrive", "speed within a band and the gear together along distance",
                   ("ecodrive", "epochs"), _train, _section, _render, _summary, _evaluate,
                   _markdown, _markdown, _bench, _bench_table,
-                  sweep_baselines=("cc", "pcc", "dp"), headline="cc", reference=("cc", "dp"),
+                  sweep_baselines=("cc", "pcc", "dp"), headline="cc",
                   gap_field="objective_at_cc_time_kwh", entries_key="routes",
                   has_preview=False)

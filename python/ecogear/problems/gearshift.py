@@ -88,4 +88,4 @@ PROBLEM = Problem("gearshift", "the gear over a given speed trace (time steps)",
                   ("training", "epochs"), _train,
                   _section, _render, _summary, _evaluate, _markdown, _text, _bench,
                   _bench_table, sweep_baselines=("dp", "eco-map", "rule-tuned"),
-                  headline="eco-map", reference=("dp",))
+                  headline="eco-map")

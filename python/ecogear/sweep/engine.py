@@ -43,18 +43,16 @@ class Unit:
 
 
 TRAINED = object()  # in a unit's arguments: where its training's result goes
+EXACT_MPC = "dp"  # what the networks' gap is to, in either problem
 
 
 def plan(spec: SweepSpec, out: Path) -> list[Unit]:
     """Every unit of the sweep, the trainings first."""
-    from ..problems import of_config
-
     todo: list[Unit] = []
+    # the networks' gap is to the exact MPC, which does not depend on the seed: it runs once
+    # per cell, beside the baselines (the table shows the baselines)
+    against = [*spec.baselines, *([] if EXACT_MPC in spec.baselines else [EXACT_MPC])]
     for cell in spec.cells:
-        problem = of_config(cell.cfg)
-        # the networks are measured against the reference (dp), which does not depend on the
-        # seed: it runs once per cell, beside the baselines (the table shows the baselines)
-        against = [*spec.baselines, *(r for r in problem.reference if r not in spec.baselines)]
         for preview in spec.previews:
             c = cell.cfg if preview is None else _with_preview(cell.cfg, preview)
             key = unit_digest("baselines", config=c.digest(), cycles=spec.cycles,

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from ..atomic import atomic_path, write_text
-from ..ecodrive.tradeoff import EQUAL_TIME_PCT
-from .engine import Unit
+from ..ecodrive.tradeoff import off_trip_time
+from .engine import EXACT_MPC, Unit
 from .spec import SweepSpec
 
 COLUMNS = ("cell", "variant", "config_sha256", "seed", "preview", "route", "controller",
@@ -30,7 +30,7 @@ def saving_baseline(spec: SweepSpec) -> str | None:
     headline = of_config(spec.cells[0].cfg).headline
     if headline in spec.baselines:
         return headline
-    return next((b for b in spec.baselines if b != "dp"), None)
+    return next((b for b in spec.baselines if b != EXACT_MPC), None)
 
 
 def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
@@ -61,7 +61,7 @@ def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
         ref = baselines.get((u.cell, u.preview), {})
         for route, entry in res["results"][key].items():
             cell_runs = ref.get(route, {}).get("controllers", {})
-            against, dp = cell_runs.get(vs), cell_runs.get("dp")
+            against, dp = cell_runs.get(vs), cell_runs.get(EXACT_MPC)
             for name, c in entry["controllers"].items():
                 if name not in keep:
                     continue
@@ -74,12 +74,12 @@ def rows(spec: SweepSpec, todo: list[Unit]) -> list[dict[str, Any]]:
                        "energy_kwh": c["energy_kwh"], "objective_kwh": c["objective_kwh"],
                        "shifts": c["shifts"],
                        "trip_time_s": c.get("time_s", entry.get("duration_s")),
-                       "gap_to_dp_pct": (_gap(c, dp, gap_field) if u.kind == "network" else
-                                         c.get("gap_to_dp_pct", 0.0 if name == "dp" else None)),
+                       "gap_to_dp_pct": (_gap(c, dp, gap_field) if u.kind == "network"
+                                         else c.get("gap_to_dp_pct",
+                                                    0.0 if name == EXACT_MPC else None)),
                        "saving_pct": 0.0 if name == vs else saving, "saving_vs": vs or "",
                        "error": ""}
-                off = c.get("time_error_pct")  # calibrated to the baseline's trip time
-                if off is not None and abs(off) > EQUAL_TIME_PCT:  # no saving, no gap
+                if (off := off_trip_time(c)) is not None:  # no saving, no gap
                     row.update(saving_pct=None, gap_to_dp_pct=None, error=(
                         f"not at {vs}'s trip time: {off:+.2f} % at the time weight searched "
                         f"closest ({c.get('time_weight_w', 0):.0f} W); no saving or gap"))
