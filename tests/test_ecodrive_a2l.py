@@ -3,7 +3,7 @@ caller's PREFIX_meas (status, gear, target and asked speed, the first pair's log
 band, the allowed gears) as PREFIX_step, PREFIX_first and PREFIX_band decide; --a2l
 describes the ECU task's ecu_meas in an A2L that a2ltool checks and updates to the same
 addresses, and pya2ldb reads back as the ELF has it, with limits from the routine; a host
-build is refused, and --calibration is not yet."""
+build is refused. (The calibration's characteristics: tests/test_ecodrive_cal.py.)"""
 
 from __future__ import annotations
 
@@ -119,13 +119,8 @@ def test_a2l_of_an_arm_build_passes_a2ltool_and_agrees_with_pya2ldb_and_the_elf(
     assert r.returncode == 0 and "ok" in r.stdout, r.stdout + r.stderr
 
 
-def test_a2l_refuses_a_host_build_and_calibration_is_not_yet(eco_model, tmp_path):
+def test_a2l_refuses_a_host_build(eco_model, tmp_path):
     r = run_cli("ecogear-codegen", "--model", str(eco_model), "--target", "host", "--out",
                 str(tmp_path / "h"), "--build", "--a2l")
     assert r.returncode != 0 and "--a2l: needs a cross target" in r.stderr
-    r = run_cli("ecogear-codegen", "--model", str(eco_model), "--target", "arm", "--out",
-                str(tmp_path / "a"), "--calibration")
-    assert r.returncode == 2 and r.stderr.strip().endswith(
-        "--calibration: not yet for an eco-drive model (the routine has no run-time parameters "
-        "yet; generate it as README's eco-drive section says)")
-    assert not (tmp_path / "h").exists() and not (tmp_path / "a").exists()
+    assert not (tmp_path / "h").exists()

@@ -1,9 +1,9 @@
 """MISRA C:2012 with cppcheck's add-on over the generated sources and c_runtime/, the network
 (with and without --calibration), the AUTOSAR runnable (over its test RTE's header), the
-DP routine and the eco-drive network's routine with its AUTOSAR runnable, in the arm,
-aarch64, portable and bare-metal (Cortex-M7) configurations: no finding against a mandatory
-or required rule, and every advisory finding recorded in codegen/MISRA.md (and every record
-still used)."""
+DP routine and the eco-drive network's routine (with --calibration) and its AUTOSAR runnable,
+in the arm, aarch64, portable and bare-metal (Cortex-M7) configurations: no finding against
+a mandatory or required rule, and every advisory finding recorded in codegen/MISRA.md (and
+every record still used)."""
 
 import re
 import subprocess
@@ -76,18 +76,19 @@ def all_findings(host, dp_builds, trained_model, eco_model, tmp_path_factory):
     r = run_cli("ecogear-codegen", "--model", str(trained_model), "--target", "host", "--out",
                 str(cal), "--calibration", "--autosar")
     assert r.returncode == 0, r.stderr
-    # the eco-drive routine with its AUTOSAR component
+    # the eco-drive routine with run-time calibration and its AUTOSAR component (without
+    # --calibration the same text, the calibration's macros then naming constants)
     eco_swc = tmp_path_factory.mktemp("misra") / "eco"
     r = run_cli("ecogear-codegen", "--model", str(eco_model), "--target", "host", "--out",
-                str(eco_swc), "--autosar")
+                str(eco_swc), "--calibration", "--autosar")
     assert r.returncode == 0, r.stderr
     from concurrent.futures import ThreadPoolExecutor
 
     kinds = [("network", host, ["ecogear_controller.c", "ecogear_weights.c"]),
              ("network --calibration", cal, ["ecogear_controller.c", "autosar/ecogear_swc.c"]),
              ("dp", dp_builds["host"], ["ecogear_controller.c"]),
-             ("eco-drive --autosar", eco_swc, ["ecogear_controller.c", "ecogear_weights.c",
-                                                "autosar/ecogear_swc.c"])]
+             ("eco-drive --calibration --autosar", eco_swc,
+              ["ecogear_controller.c", "ecogear_weights.c", "autosar/ecogear_swc.c"])]
 
     def one_kind(kind):  # the configurations one after the other: cppcheck writes its dump
         _, src, files = kind  # files beside the sources

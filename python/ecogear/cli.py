@@ -203,9 +203,10 @@ def codegen_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--prefix", help="C symbol prefix (default: codegen.prefix of the config)")
     p.add_argument("--build", action="store_true", help="configure and build with CMake")
     p.add_argument("--calibration", action="store_true",
-                   help="run-time calibration: the network reads its shift margin and the "
-                        "input guard's limits from PREFIX_calibration at every call (a "
-                        "section a calibration tool can write) instead of constants")
+                   help="run-time calibration: the routine reads its shift margin (the DP: "
+                        "shift cost and dwell; eco-drive: also the speed band) and the input "
+                        "guard's limits from PREFIX_calibration at every call (a section a "
+                        "calibration tool can write) instead of constants")
     p.add_argument("--a2l", action="store_true",
                    help="also write OUT/PREFIX.a2l (ASAM MCD-2 MC 1.7) for the target build's "
                         "ECU task: its measurement and, with --calibration, the calibration "

@@ -14,7 +14,7 @@ from ..preview import preview_from
 from ..problem import Costs, costs_from
 from ..solvers.dp import solve_dp
 from ..vehicle import Vehicle
-from .calibration import cal_upper
+from .calibration import cal_stamp
 from .context import (
     GOLDEN_WINDOWS,
     bench_context,
@@ -115,5 +115,5 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
              "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
              "weights_sha256": ctx["weights_hash"]}
     if calibration:  # the A2L's limits: the dwell up to the dwell states generated
-        stamp |= {"calibration": True, "cal_upper": cal_upper(ctx)}
+        stamp |= {"calibration": True, **cal_stamp(ctx)}
     return render_files(ctx, formats), stamp

@@ -24,6 +24,7 @@ from ..ecodrive.sim import TOL_MPS, simulate
 from ..motor import SPEED_FLOOR_RAD_S
 from ..solvers.ecomap import EcoMapParams, EcoMapTable
 from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
+from .calibration import cal_stamp
 from .context import c_string, dlit, lit
 from .integrity import integrity_context
 from .nn import TOL_MARGIN, layers_context, load_network
@@ -160,10 +161,6 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     """The eco-drive routine's files and their reuse stamp."""
     from ..errors import EcogearError
 
-    if calibration:
-        raise EcogearError("--calibration: not yet for an eco-drive model (the routine has no "
-                           "run-time parameters yet; generate it as README's eco-drive section "
-                           "says)")
     model, manifest, cfg, ir = load_network(model_dir, prefix)
     if ir.continuous != 1:
         raise EcogearError(f"{model_dir}/model.onnx: an eco-drive network has one continuous "
@@ -179,7 +176,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "controller": "ecodrive", "version": __version__, "command": command,
         "weights_hash": manifest["weights_sha256"], "config_hash": manifest["config_sha256"],
         "prefix": cfg.codegen.prefix, "P": cfg.codegen.prefix.upper(), "N": n, "G": g,
-        "num_inputs": ir.num_inputs, "calibration": False, "use_grade": True,
+        "num_inputs": ir.num_inputs, "calibration": calibration, "use_grade": True,
         "measured": False, "preview": {"model": "map"}, "dt": dlit(e.step_m),
         "problem_json": c_string(json.dumps(problem, sort_keys=True)),
         "step_m": format(e.step_m, "g"), "step_m_lit": lit(e.step_m),
@@ -187,8 +184,8 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "max_time_w": lit(MAX_TIME_WEIGHT_W), "v_min_lit": lit(e.min_speed_kmh * KMH),
         "v_min_kmh": format(e.min_speed_kmh, "g"), "over_kmh": format(e.over_kmh, "g"),
         "under_kmh": format(e.under_kmh, "g"), "over_mps": lit(e.over_kmh * KMH),
-        "under_mps": lit(e.under_kmh * KMH), "brake_lit": lit(2.0 * cfg.driver.decel_mps2
-                                                              * e.step_m),
+        "under_mps": lit(e.under_kmh * KMH), "margin_zero": lit(0.0),
+        "brake_lit": lit(2.0 * cfg.driver.decel_mps2 * e.step_m),
         "slack_mps": lit(SLACK_KMH * KMH), "time_unit_inv": lit(1.0 / TIME_UNIT_W),
         "accel": format(cfg.driver.accel_mps2, "g"), "decel": format(cfg.driver.decel_mps2, "g"),
         "clip_tol": dlit(TOL_MPS), "tol_margin": format(TOL_MARGIN, "g"),
@@ -220,6 +217,8 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     stamp = {"prefix": p, "controller": "ecodrive",
              "inputs_sha256": inputs_digest(manifest, p, list(bench_cycles or [])),
              "weights_sha256": ctx["weights_hash"]}
+    if calibration:  # the A2L's limits: the band and guard narrowed, never widened
+        stamp |= {"calibration": True, **cal_stamp(ctx)}
     if "a2l" in formats:  # the measurement's limits, from the routine (ecu_meas, --a2l)
         top = float(np.float32(vehicle.top_speed_mps))
         stamp["meas_upper"] = {"target_speed": top, "asked_speed": top, "band_hi": top,

@@ -20,7 +20,7 @@ from ..nn.features import window_features
 from ..nn.manifest import load_onnx, weights_digest
 from ..nn.spec import NetSpec
 from ..vehicle import Vehicle
-from .calibration import cal_upper
+from .calibration import cal_stamp
 from .context import (
     GOLDEN_WINDOWS,
     bench_context,
@@ -202,7 +202,7 @@ def render(model_dir: Path, prefix: str | None, command: str,
              "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
              "weights_sha256": ctx["weights_hash"]}
     if calibration:  # the A2L's limits: the guard may be narrowed up to what was generated
-        stamp |= {"calibration": True, "cal_upper": cal_upper(ctx)}
+        stamp |= {"calibration": True, **cal_stamp(ctx)}
     return render_files(ctx, formats), stamp
 
 

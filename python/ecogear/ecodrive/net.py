@@ -25,9 +25,13 @@ def first_outputs(net: GearNet, x: np.ndarray) -> np.ndarray:
         return net.outputs(torch.from_numpy(np.ascontiguousarray(x, np.float32)))[:, 0].numpy()
 
 
-def asked(out: np.ndarray, hi0: float, lo0: float, v0: float, num_gears: int) -> Decision:
-    """What the network asks for, from its first step's outputs (G logits, the raw speed)."""
-    z = np.asarray(out[:num_gears], np.float32)
+def asked(out: np.ndarray, hi0: float, lo0: float, v0: float, num_gears: int,
+          margin: float = 0.0, gear: int = 0) -> Decision:
+    """What the network asks for, from its first step's outputs (G logits, the raw speed);
+    margin: added to the logit of the current gear (a calibrated routine's shift margin)."""
+    z = np.array(out[:num_gears], np.float32)
+    if margin:
+        z[gear] += np.float32(margin)
     v1 = float(end_speeds(out[num_gears], hi0, lo0))
     return Decision(v1, int(np.argmax(z)), scores=z.astype(np.float64))
 
@@ -41,8 +45,8 @@ class Shielded:
 
 
 def decision(model: DistanceModel, out: np.ndarray, hi0: float, lo0: float, v0: float,
-             grade0: float) -> Shielded:
-    want = asked(out, hi0, lo0, v0, model.num_gears)
+             grade0: float, margin: float = 0.0, gear: int = 0) -> Shielded:
+    want = asked(out, hi0, lo0, v0, model.num_gears, margin, gear)
     s = shield(model, v0, grade0, hi0, lo0, want)
     top = np.sort(np.asarray(want.scores))
     return Shielded(s.gear, s.speed, STATUS_SHIELDED if s.clipped or s.regeared else STATUS_OK,
