@@ -113,7 +113,9 @@ def _single_step_per_window(exe, lib, target: str, calls: int):
 
 @pytest.mark.parametrize("key", CROSS_METHODS)
 def test_block_counting_equals_single_stepping(bench, key):
-    from ecogear.bench.native import qemu_per_window
+    """Per window inside the controller, and for whole runs (the per-call and integrity
+    figures' two call counts): the same counts as the brief's single-stepping."""
+    from ecogear.bench.native import qemu_instructions, qemu_per_window, single_step_count
 
     tmp, _, _ = bench
     target = key.split("_", 1)[1].replace("_", "-")
@@ -122,6 +124,9 @@ def test_block_counting_equals_single_stepping(bench, key):
     want = _single_step_per_window(exe, lib, target, 64)
     got = qemu_per_window(exe, lib, "ecogear", 64, target)
     assert list(got) == list(want)
+    for args in (["16", "--count-only"], ["80", "--count-only"],
+                 ["1", "--count-only", "--integrity"]):
+        assert qemu_instructions(exe, args, target) == single_step_count(exe, args, target)
 
 
 def test_bench_json_has_every_method(bench):
@@ -140,7 +145,7 @@ def test_bench_json_has_every_method(bench):
         res["methods"]["dp_c"]["x86_instructions_per_call"]
     # qemu's differenced count repeats to within 0.5 instruction per call (measured: equal
     # in three runs of each target; the start-up may differ by a few instructions)
-    for key in CROSS_METHODS:
+    for key in CROSS_METHODS:  # (block counting: test_block_counting_equals_single_stepping)
         target = key.split("_", 1)[1].replace("_", "-")
         exe = work / key / "build" / "ecogear_bench"  # the build folders are named so
         calls = (16, 16 + res["windows"])

@@ -6,6 +6,7 @@ counts, section sizes and stack."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import re
@@ -107,13 +108,19 @@ def _trace(exe: Path, args: list[str], target: str, dfilter: str | None = None,
                                f"{proc.stderr.read().decode().strip()[-300:]}")
 
 
+def single_step_count(exe: Path, args: list[str], target: str, stdin: Path | None = None
+                      ) -> int:
+    """Executed guest instructions of a whole run, one exec-log line per instruction
+    (-singlestep): the brief's method, the reference qemu_instructions must equal."""
+    return sum(1 for _ in _trace(exe, args, target, stdin=stdin))
+
+
 def qemu_per_call(bench_exe: Path, target: str = "arm",
                   calls: tuple[int, int] = (16, 80)) -> float:
     """Executed guest instructions per call of the whole benchmark program (the routine plus
     the benchmark loop's few instructions), by differencing two call counts (calls k..n-1
     of the loop: window i % W for call i)."""
-    counts = [sum(1 for _ in _trace(bench_exe, [str(n), "--count-only"], target))
-              for n in calls]
+    counts = [qemu_instructions(bench_exe, [str(n), "--count-only"], target) for n in calls]
     return (counts[1] - counts[0]) / (calls[1] - calls[0])
 
 
@@ -121,7 +128,7 @@ def qemu_integrity_per_check(bench_exe: Path, target: str = "arm",
                              calls: tuple[int, int] = (1, 3)) -> float:
     """Executed guest instructions of one PREFIX_integrity() (the benchmark program's
     --integrity loop, two call counts differenced)."""
-    counts = [sum(1 for _ in _trace(bench_exe, [str(n), "--count-only", "--integrity"], target))
+    counts = [qemu_instructions(bench_exe, [str(n), "--count-only", "--integrity"], target)
               for n in calls]
     return (counts[1] - counts[0]) / (calls[1] - calls[0])
 
@@ -156,12 +163,12 @@ def controller_text_range(bench_exe: Path, lib: Path, prefix: str, target: str =
     return (min(s[0] for s in placed) & ~1, max(s[0] + s[1] for s in placed), entry[0] & ~1)
 
 
-def _instruction_starts(exe: Path, lo: int, hi: int, target: str) -> np.ndarray:
-    """The sorted addresses of every instruction in [lo, hi) of exe, as the target's own
-    objdump decodes them (qemu's in_asm disassembler misreads some NEON encodings, so its
-    listing only gives each block's byte range)."""
-    out = _run([TARGETS[target].tools + "objdump", "-d", f"--start-address=0x{lo:x}",
-                f"--stop-address=0x{hi:x}", str(exe)]).stdout
+def _instruction_starts(exe: Path, lo: int | None, hi: int | None, target: str) -> np.ndarray:
+    """The sorted addresses of every instruction in [lo, hi) of exe (None, None: all its
+    code), as the target's own objdump decodes them (qemu's in_asm disassembler misreads some
+    NEON encodings, so its listing only gives each block's byte range)."""
+    span = [] if lo is None else [f"--start-address=0x{lo:x}", f"--stop-address=0x{hi:x}"]
+    out = _run([TARGETS[target].tools + "objdump", "-d", *span, str(exe)]).stdout
     return np.array(sorted(int(m.group(1), 16)
                            for m in re.finditer(r"^\s+([0-9a-f]+):\t[0-9a-f]", out, re.M)))
 
@@ -172,38 +179,23 @@ _TRACE_PC = re.compile(rb"\[[0-9a-f]+/([0-9a-f]+)/")
 BLOCK_LOG = ["-d", "in_asm,exec,nochain"]
 
 
-def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int, target: str = "arm",
-                    args: list[str] | None = None, stdin: Path | None = None,
-                    step: str | None = None) -> np.ndarray:
-    """Instructions executed inside the controller for each of `calls` consecutive calls of
-    a static program for the target linking it (by default the benchmark: window i % W),
-    split at each entry of PREFIX_step. qemu logs every translated block of the controller's
-    code (in_asm: its byte range) and every execution of one (exec, nochain); a block's
-    instruction count comes from objdump's decoding of that range. The same counts as
-    single-stepping (-singlestep -d exec,nochain, one line per instruction; checked in
-    tests/test_bench.py), about ten times faster."""
-    lo, hi, entry = controller_text_range(bench_exe, lib, prefix, target, step)
-    starts = _instruction_starts(bench_exe, lo, hi, target)
-    args = [str(calls), "--count-only"] if args is None else args
+def _executed_blocks(exe: Path, args: list[str], target: str, dfilter: str | None,
+                     stdin: Path | None, starts: np.ndarray) -> Iterator[tuple[int, int]]:
+    """(start, instructions) of every translated block executed in a run (within dfilter's
+    range if given). qemu logs every translated block (in_asm: its byte range) and every
+    execution of one (exec, nochain); a block's instruction count comes from objdump's
+    decoding of that range (`starts`)."""
     # a translated block's listing (in_asm) comes before its first execution: its size is
     # known when its Trace lines arrive; the listing's end is its last instruction's end
     size: dict[int, int] = {}
     first = end = -1
-    per_call: list[int] = []
-    n = -1
-    for line in _trace(bench_exe, args, target, f"0x{lo:x}..0x{hi - 1:x}", stdin,
-                       log=BLOCK_LOG, only_exec=False):
+    for line in _trace(exe, args, target, dfilter, stdin, log=BLOCK_LOG, only_exec=False):
         if line.startswith(b"Trace"):
             if first >= 0:  # a listing without its blank line
                 size[first] = int(np.searchsorted(starts, end) - np.searchsorted(starts, first))
                 first = -1
             pc = int(_TRACE_PC.search(line).group(1), 16)
-            if pc == entry:
-                if n >= 0:
-                    per_call.append(n)
-                n = 0
-            if n >= 0:
-                n += size[pc]
+            yield pc, size[pc]
         elif (m := _IN_ASM.match(line)) is not None:
             addr = int(m.group(1), 16)
             first = addr if first < 0 else first
@@ -211,6 +203,46 @@ def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int, target:
         elif first >= 0 and not line.strip():  # the listing's end
             size[first] = int(np.searchsorted(starts, end) - np.searchsorted(starts, first))
             first = -1
+
+
+def qemu_instructions(exe: Path, args: list[str], target: str,
+                      stdin: Path | None = None) -> int:
+    """Executed guest instructions of a whole run by block counting: the same count as
+    single-stepping (single_step_count; checked in tests/test_bench.py), several times
+    faster."""
+    st = exe.stat()
+    starts = _all_instruction_starts(str(exe), st.st_mtime_ns, st.st_size, target)
+    return sum(n for _, n in _executed_blocks(exe, args, target, None, stdin, starts))
+
+
+@functools.lru_cache(maxsize=16)
+def _all_instruction_starts(exe: str, mtime_ns: int, size: int, target: str) -> np.ndarray:
+    """Every instruction start of a whole program, once per build of it (a run's count
+    decodes the static program's C library too: about a second)."""
+    return _instruction_starts(Path(exe), None, None, target)
+
+
+def qemu_per_window(bench_exe: Path, lib: Path, prefix: str, calls: int, target: str = "arm",
+                    args: list[str] | None = None, stdin: Path | None = None,
+                    step: str | None = None) -> np.ndarray:
+    """Instructions executed inside the controller for each of `calls` consecutive calls of
+    a static program for the target linking it (by default the benchmark: window i % W),
+    split at each entry of PREFIX_step, by block counting over the controller's code (the
+    same counts as single-stepping, -singlestep -d exec,nochain, one line per instruction;
+    checked in tests/test_bench.py), about ten times faster."""
+    lo, hi, entry = controller_text_range(bench_exe, lib, prefix, target, step)
+    starts = _instruction_starts(bench_exe, lo, hi, target)
+    args = [str(calls), "--count-only"] if args is None else args
+    per_call: list[int] = []
+    n = -1
+    for pc, size in _executed_blocks(bench_exe, args, target, f"0x{lo:x}..0x{hi - 1:x}", stdin,
+                                     starts):
+        if pc == entry:
+            if n >= 0:
+                per_call.append(n)
+            n = 0
+        if n >= 0:
+            n += size
     if n > 0:
         per_call.append(n)
     if len(per_call) != calls:
