@@ -225,6 +225,54 @@ def test_the_receding_dp_approaches_the_whole_route_dp(truck4):
     assert dp.over_violations == dp.under_violations == 0
 
 
+def test_continuous_speeds_improve_the_dp_window_by_little_and_bonmin_no_further(truck4):
+    """The speed lattice's error, window by window on ±3 % hills: Ipopt moving the DP plan's
+    end speeds off the lattice (its gears kept) finds a plan no dearer and less than 0.2 %
+    cheaper (measured on the bundled routes: at most 0.1 %, docs/ecodrive.md); the DP's
+    objective is its plan's cost in the step model; Bonmin with the gears free too, cut off
+    at the Ipopt plan's cost, finds nothing cheaper on the first steps of a window."""
+    from ecogear.ecodrive.continuous import plan_cost, refine_speeds, solve_mixed
+    from ecogear.ecodrive.controllers import authority_steps
+
+    cfg, model = truck4.cfg, truck4.model
+    m = mission_from_route(_route([0.0, 0.03, 0.03, -0.03, -0.03, 0.0, 0.02, -0.02, 0.0]),
+                           cfg, 30.0)
+    lam = steady_time_weight(model, 80 * KMH)
+    dp = DPController(cfg, model, lam)
+    dp.reset(m)
+    cc = simulate(m, CruiseControl(truck4.driver()), cfg, model, truck4.driver())
+    gains = []
+    for i in range(0, 60, 12):
+        grade, limit = m.horizon(i, dp.table.horizon)
+        hi, lo = band(limit, m.set_speed, cfg.ecodrive, cfg.driver.decel_mps2)
+        n = authority_steps(hi, cfg)
+        v0, g0 = float(cc.speeds[i]), int(cc.gears[i])
+        p = solve(dp.table, i, v0, g0, hi[:n], lo[:n], dp.weights, dp.slack)
+        assert plan_cost(model, grade, p.speeds, p.gears, g0, lo, dp.weights) == \
+            pytest.approx(p.objective, rel=1e-6)
+        floor = np.minimum(lo[:n] - dp.slack, p.speeds[1:])
+        v, c = refine_speeds(model, grade[:n], hi[:n], lo[:n], floor, p.speeds, p.gears, g0,
+                             dp.weights)
+        assert np.all(v[1:] <= hi[:n] + 1e-6) and np.all(v[1:] >= floor - 1e-6)  # (Ipopt)
+        energy = sum(float(model.steps(p.speeds[k], p.speeds[k + 1], float(grade[k]))
+                           .energy_j[p.gears[k]]) for k in range(n))
+        scale = abs(energy) + lam * float(np.sum(model.duration(p.speeds[:-1], p.speeds[1:])))
+        gains.append((p.objective - c) / scale)
+        assert c <= p.objective + 1e-9 * abs(p.objective)
+    assert max(gains) < 0.002 and sum(g > 0 for g in gains) >= 3, gains
+    k = 6  # Bonmin on the window's first six steps (24 binaries)
+    grade, limit = m.horizon(24, dp.table.horizon)
+    hi, lo = band(limit, m.set_speed, cfg.ecodrive, cfg.driver.decel_mps2)
+    p = solve(dp.table, 24, float(cc.speeds[24]), int(cc.gears[24]), hi[:k], lo[:k],
+              dp.weights, dp.slack)
+    floor = np.minimum(lo[:k] - dp.slack, p.speeds[1:])
+    v, c = refine_speeds(model, grade[:k], hi[:k], lo[:k], floor, p.speeds, p.gears,
+                         int(cc.gears[24]), dp.weights)
+    res = solve_mixed(model, grade[:k], hi[:k], lo[:k], floor, p.speeds, p.gears,
+                      int(cc.gears[24]), dp.weights, c + 1e-6 * abs(c) + 1.0)
+    assert res is None or res[2] <= c + 1e-6 * abs(c) + 1.0
+
+
 def test_the_derived_time_weight_makes_the_set_speed_the_flat_road_optimum(truck4):
     lam = steady_time_weight(truck4.model, 80 * KMH)
     m = truck4.model
