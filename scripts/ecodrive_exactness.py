@@ -36,13 +36,15 @@ from ecogear.errors import EcogearError
 from ecogear.nn.manifest import read_manifest
 
 
-def _window(s, dp, m, r, i, steps=None):
+def _window(s, dp, m, r, before, i, steps=None):
+    """Window i of the closed loop r (before: the gear when each point is decided), its first
+    `steps` steps if given, and the DP's plan of it."""
     e = s.cfg.ecodrive
     grade, limit = m.horizon(int(i), s.horizon)
     hi, lo = band(limit, m.set_speed, e, s.cfg.driver.decel_mps2)
     n = authority_steps(hi, s.cfg)
     n = min(n, steps) if steps else n
-    g0 = int(np.concatenate([[r.gears[0]], r.gears[:-1]])[i])
+    g0 = int(before[i])
     v0 = float(r.speeds[i])
     p = solve(dp.table, int(i), v0, g0, hi[:n], lo[:n], dp.weights, dp.slack)
     floor = np.minimum(lo[:n] - dp.slack, p.speeds[1:]) if p.feasible else None
@@ -70,36 +72,40 @@ def route_report(model_dir: Path, route: str, windows: int, bonmin: int, bonmin_
     dp.reset(m)
     rng = np.random.default_rng(seed)
     engaged = np.flatnonzero(r.engaged)
+    before = np.concatenate([[r.gears[0]], r.gears[:-1]])
     gains, penalised, price = [], 0, 0.0
     for i in np.sort(rng.choice(engaged, size=min(windows, len(engaged)), replace=False)):
-        grade, hi, lo, floor, g0, p = _window(s, dp, m, r, i)
+        grade, hi, lo, floor, g0, p = _window(s, dp, m, r, before, i)
         if not p.feasible:
             continue
+        scale = _scale(s, dp, grade, p)
         price = max(price, abs(plan_cost(s.model, grade, p.speeds, p.gears, g0, lo, dp.weights)
-                               - p.objective) / _scale(s, dp, grade, p))
+                               - p.objective) / scale)
         v, c = refine_speeds(s.model, grade, hi, lo, floor, p.speeds, p.gears, g0, dp.weights)
         if _penalised(lo, p.speeds):
             penalised += 1
             continue
-        gains.append(100.0 * (p.objective - c) / _scale(s, dp, grade, p))
+        gains.append(100.0 * (p.objective - c) / scale)
     # Bonmin: half the windows where the DP shifts within the first steps
     shifts = np.flatnonzero(np.diff(r.gears) != 0)
-    near_shift = [i for i in engaged if np.any((shifts >= i) & (shifts < i + bonmin_steps))]
-    calm = [i for i in engaged if i not in set(near_shift)]
+    shifting = np.array([np.any((shifts >= i) & (shifts < i + bonmin_steps)) for i in engaged],
+                        dtype=bool)
+    near_shift, calm = engaged[shifting], engaged[~shifting]
     pick = list(rng.choice(near_shift, size=min(bonmin // 2, len(near_shift)), replace=False)) \
         + list(rng.choice(calm, size=min(bonmin - bonmin // 2, len(calm)), replace=False))
     mixed = []
     for i in sorted(pick):
-        grade, hi, lo, floor, g0, p = _window(s, dp, m, r, i, bonmin_steps)
+        grade, hi, lo, floor, g0, p = _window(s, dp, m, r, before, i, bonmin_steps)
         if not p.feasible:
             continue
+        scale = _scale(s, dp, grade, p)
         v, c = refine_speeds(s.model, grade, hi, lo, floor, p.speeds, p.gears, g0, dp.weights)
         t0 = time.monotonic()
         try:
             res = solve_mixed(s.model, grade, hi, lo, floor, p.speeds, p.gears, g0, dp.weights,
                               c + 1e-6 * abs(c) + 1.0, time_limit_s)
             # within the cutoff's margin of the Ipopt plan: that plan again, not a cheaper one
-            cheaper = res is not None and res[2] < c - 1e-7 * _scale(s, dp, grade, p)
+            cheaper = res is not None and res[2] < c - 1e-7 * scale
             outcome = "cheaper" if cheaper else "none cheaper"
         except EcogearError as e:
             res, outcome = None, f"unfinished ({e})"
@@ -107,9 +113,9 @@ def route_report(model_dir: Path, route: str, windows: int, bonmin: int, bonmin_
             np.concatenate([[g0], p.gears])))), "outcome": outcome,
                  "seconds": round(time.monotonic() - t0, 1),
                  "penalised": _penalised(lo, p.speeds),
-                 "ipopt_gain_pct": 100.0 * (p.objective - c) / _scale(s, dp, grade, p)}
+                 "ipopt_gain_pct": 100.0 * (p.objective - c) / scale}
         if res is not None:
-            entry["bonmin_gain_pct"] = 100.0 * (p.objective - res[2]) / _scale(s, dp, grade, p)
+            entry["bonmin_gain_pct"] = 100.0 * (p.objective - res[2]) / scale
             entry["bonmin_gears_differ"] = int(np.count_nonzero(res[1] != p.gears))
         mixed.append(entry)
         print(f"  {route} point {i}: {entry}", file=sys.stderr, flush=True)

@@ -188,8 +188,7 @@ def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], versio
              little_endian: bool, controller: str, upper: dict[str, float],
              check: list[Field] = (), meas_upper: dict[str, float] | None = None,
              lower: dict[str, float] | None = None) -> str:
-    """upper, lower: each calibration field's limits (the generator's cal_stamp; lower
-    defaults to the field's own number, as a stamp of an older generator has it); check: the
+    """upper, lower: each calibration field's limits (the generator's cal_stamp); check: the
     calibration page's CRC word (PREFIX_calibration_check); meas_upper: measurement limits
     the generator derived from the routine (its top speed, its gears), over the tables'."""
     parts = [HEADER.format(prefix=prefix, elf=elf.name, version=version,
@@ -202,7 +201,7 @@ def a2l_text(prefix: str, elf: Path, meas: list[Field], cal: list[Field], versio
     specs = {c.name: c for c in CAL_FIELDS.get(controller, ())}
     for f in cal:
         c = specs[f.name]
-        desc, cm, lo, hi = c.desc, c.compu, (lower or {}).get(f.name, c.lower), upper[f.name]
+        desc, cm, lo, hi = c.desc, c.compu, lower[f.name], upper[f.name]
         kind = "VAL_BLK" if f.count > 1 else "VALUE"
         name = f"{prefix}_calibration.{f.name}"
         parts.append(f"    /begin CHARACTERISTIC {name} \"{desc}\"\n"
@@ -247,6 +246,6 @@ def write_a2l(out: Path, prefix: str) -> Path:
         tmp.write_text(a2l_text(prefix, elf, structs[MEAS_SYMBOL], structs.get(cal_symbol, []),
                                 __version__, little, stamp["controller"],
                                 stamp.get("cal_upper", {}), structs.get(check_symbol, []),
-                                stamp.get("meas_upper"), stamp.get("cal_lower")),
+                                stamp.get("meas_upper"), stamp.get("cal_lower", {})),
                        encoding="utf-8")
     return path

@@ -78,11 +78,15 @@ def _limit(ctx: dict, f: CalField, limit: float | str) -> float:
     return float(limit)
 
 
-def cal_stamp(ctx: dict) -> dict[str, dict[str, float]]:
-    """Each calibration field's lower and upper limits for the A2L, as the generator's stamp
-    keeps them: {"cal_lower": {field: value}, "cal_upper": {...}}."""
+def cal_stamp(ctx: dict) -> dict:
+    """What the reuse stamp keeps of the calibration: with --calibration, that it is there
+    and each field's lower and upper limits for the A2L ({"calibration": True, "cal_lower":
+    {field: value}, "cal_upper": {...}}); nothing without."""
+    if not ctx["calibration"]:
+        return {}
     fields = CAL_FIELDS[ctx["controller"]]
-    return {"cal_lower": {f.name: _limit(ctx, f, f.lower) for f in fields},
+    return {"calibration": True,
+            "cal_lower": {f.name: _limit(ctx, f, f.lower) for f in fields},
             "cal_upper": {f.name: _limit(ctx, f, f.upper) for f in fields}}
 
 

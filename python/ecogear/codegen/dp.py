@@ -114,6 +114,5 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     stamp = {"prefix": p, "controller": "dp",
              "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
              "weights_sha256": ctx["weights_hash"]}
-    if calibration:  # the A2L's limits: the dwell up to the dwell states generated
-        stamp |= {"calibration": True, **cal_stamp(ctx)}
+    stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     return render_files(ctx, formats), stamp

@@ -217,8 +217,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     stamp = {"prefix": p, "controller": "ecodrive",
              "inputs_sha256": inputs_digest(manifest, p, list(bench_cycles or [])),
              "weights_sha256": ctx["weights_hash"]}
-    if calibration:  # the A2L's limits: the band and guard narrowed, never widened
-        stamp |= {"calibration": True, **cal_stamp(ctx)}
+    stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     if "a2l" in formats:  # the measurement's limits, from the routine (ecu_meas, --a2l)
         top = float(np.float32(vehicle.top_speed_mps))
         stamp["meas_upper"] = {"target_speed": top, "asked_speed": top, "band_hi": top,

@@ -201,8 +201,7 @@ def render(model_dir: Path, prefix: str | None, command: str,
     stamp = {"prefix": p, "controller": "nn",
              "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
              "weights_sha256": ctx["weights_hash"]}
-    if calibration:  # the A2L's limits: the guard may be narrowed up to what was generated
-        stamp |= {"calibration": True, **cal_stamp(ctx)}
+    stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     return render_files(ctx, formats), stamp
 
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import EcogearError
 from ..motor import SPEED_FLOOR_RAD_S
+from ..solvers.bonmin import QUIET, quiet_stdout
 from .dp import Weights
 from .physics import DistanceModel
 
@@ -192,15 +193,13 @@ def solve_mixed(model: DistanceModel, grade: np.ndarray, hi: np.ndarray, lo: np.
         ubg += [0.0, comfort[1], ca.inf]
     f -= w.terminal_ke * 0.5 * model.delta_m * v[n - 1] ** 2 / SCALE_J
     x = ca.vertcat(v, ca.vec(b), ca.vec(tau), u, sft)
-    quiet = {k: 0 for k in ("bb_log_level", "nlp_log_level", "fp_log_level",
-                            "lp_log_level", "milp_log_level", "oa_log_level")}
     solver = ca.nlpsol("ecodrive_mixed", "bonmin",
                        {"x": x, "f": f, "g": ca.vertcat(*g_expr)},
                        {"discrete": [False] * n + [True] * (g_count * n)
                         + [False] * (g_count * n + 2 * n), "print_time": False,
                         "bonmin": {"algorithm": "B-BB", "print_level": 0, "sb": "yes",
                                    "time_limit": time_limit_s, "cutoff": cutoff_j / SCALE_J,
-                                   **quiet}})
+                                   **QUIET}})
     st0 = _start(model, grade, speeds)
     b_start = np.eye(g_count)[np.asarray(gears, dtype=int)].T  # (G, n)
     tau_start = np.array([[float(s.torque_nm[g]) for s in st0] for g in range(g_count)])
@@ -211,9 +210,7 @@ def solve_mixed(model: DistanceModel, grade: np.ndarray, hi: np.ndarray, lo: np.
                           np.zeros(2 * n)])
     ubx = np.concatenate([ubv, np.ones(g_count * n), np.full(g_count * n, np.inf),
                           np.full(n, np.inf), np.ones(n)])
-    from ..solvers.bonmin import _quiet_stdout
-
-    with _quiet_stdout():
+    with quiet_stdout():
         res = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     status = solver.stats()["return_status"]
     if status == "INFEASIBLE":  # nothing below the cutoff

@@ -23,10 +23,13 @@ from ..errors import EcogearError
 from ..problem import Costs
 
 SCALE_J = 1000.0
+# Bonmin's own logs off (its node log needs quiet_stdout besides)
+QUIET = {k: 0 for k in ("bb_log_level", "nlp_log_level", "fp_log_level", "lp_log_level",
+                        "milp_log_level", "oa_log_level")}
 
 
 @contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
+def quiet_stdout() -> Iterator[None]:
     """Bonmin's node log (NLP0014I ...) ignores its log-level options and writes to the C
     stdout; send file descriptor 1 to /dev/null for the duration of a solve."""
     sys.stdout.flush()
@@ -71,12 +74,10 @@ class BonminWindowSolver:
         w = ca.vertcat(ca.vec(b), x, s)
         f = x[n] + (costs.shift_cost_j / SCALE_J) * ca.sum1(s)
         nlp = {"x": w, "p": ca.vertcat(ca.vec(energy), gear0), "f": f, "g": ca.vertcat(*cons)}
-        quiet = {k: 0 for k in ("bb_log_level", "nlp_log_level", "fp_log_level",
-                                "lp_log_level", "milp_log_level", "oa_log_level")}
         opts = {
             "discrete": [True] * (g * n) + [False] * (2 * n + 1),
             "print_time": False,
-            "bonmin": {"algorithm": "B-BB", "print_level": 0, "sb": "yes", **quiet,
+            "bonmin": {"algorithm": "B-BB", "print_level": 0, "sb": "yes", **QUIET,
                        "integer_tolerance": 1e-9, "allowable_gap": 0.0,
                        "allowable_fraction_gap": 0.0},
         }
@@ -102,7 +103,7 @@ class BonminWindowSolver:
                     ubx[g * n + n + 1 + k] = 0.0
         x0 = np.concatenate([np.tile(onehot, n), np.zeros(n + 1), np.zeros(n)])
         x0 = np.minimum(x0, ubx)
-        with _quiet_stdout():
+        with quiet_stdout():
             r = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
         status = self.solver.stats()["return_status"]
         if status != "SUCCESS":
