@@ -19,7 +19,11 @@ fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 VPY=.venv/bin/python
+# The venv's own pip (Python 3.11's, 23.2) takes 90 s to resolve the test extras against
+# the package indexes; a current one 55 s. --no-compile: the bytecode of the 13,000
+# installed modules (75 s) is left to the first import of the modules a run uses.
+"$VPY" -m pip install -q "pip>=25"
 # torch first, pinned: this spec takes the local CPU build; anything else may pull CUDA.
 "$VPY" -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '2.13.0')" 2>/dev/null \
-  || "$VPY" -m pip install -q torch==2.13.0
-"$VPY" -m pip install -q -e ".[test]"
+  || "$VPY" -m pip install -q --no-compile torch==2.13.0
+"$VPY" -m pip install -q --no-compile -e ".[test]"

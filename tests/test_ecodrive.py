@@ -14,7 +14,8 @@ import torch
 
 from ecogear.config import load_config
 from ecogear.cycles import KMH, load_route
-from ecogear.ecodrive.controllers import CruiseControl, DPController, RouteDPController
+from ecogear.ecodrive.controllers import DPController, RouteDPController
+from ecogear.ecodrive.cruise import CruiseControl
 from ecogear.ecodrive.dp import MissionTable, Weights, lattice_for, solve
 from ecogear.ecodrive.features import segments
 from ecogear.ecodrive.loss import StepModel

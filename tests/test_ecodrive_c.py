@@ -14,11 +14,12 @@ import torch
 from ecogear.codegen.targets import TARGETS
 from ecogear.config import load_config
 from ecogear.ecodrive.artifacts import load_eco_net
-from ecogear.ecodrive.controllers import CruiseControl
+from ecogear.ecodrive.cruise import CruiseControl
+from ecogear.ecodrive.decide import decision
 from ecogear.ecodrive.features import inputs
 from ecogear.ecodrive.harness import EcoCController, EcoCLib
 from ecogear.ecodrive.mission import band
-from ecogear.ecodrive.net import EcoNetController, decision, first_outputs
+from ecogear.ecodrive.net import EcoNetController, first_outputs
 from ecogear.ecodrive.physics import DistanceModel
 from ecogear.ecodrive.setup import EcoSetup
 from ecogear.ecodrive.sim import simulate

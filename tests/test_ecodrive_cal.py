@@ -21,10 +21,11 @@ import torch
 from ecogear.codegen.a2l import struct_fields
 from ecogear.cycles import KMH
 from ecogear.ecodrive.artifacts import load_eco_net
+from ecogear.ecodrive.decide import decision
 from ecogear.ecodrive.features import inputs
 from ecogear.ecodrive.harness import F32P, EcoCLib
 from ecogear.ecodrive.mission import band, has_authority
-from ecogear.ecodrive.net import decision, first_outputs
+from ecogear.ecodrive.net import first_outputs
 
 from .conftest import _need_cross_tools, run_cli
 from .test_a2l import _file_offset, _patched, a2ltool_addresses

@@ -87,6 +87,26 @@ def _golden(vehicle: Vehicle, cfg: Config, problems: list, n: int, g: int) -> li
     return cases
 
 
+def _key(cfg: Config, bench_cycles: list[str]) -> dict:
+    p = cfg.codegen.prefix
+    # the physics (a user map by its contents), and where the golden windows come from
+    inputs = {"controller": "dp", "physics": cfg.physics_digest(),
+              "windows": list(cfg.codegen.windows), "driver": cfg.to_dict()["driver"]}
+    return {"prefix": p, "controller": "dp",
+            "inputs_sha256": inputs_digest(inputs, p, bench_cycles)}
+
+
+def _cycles(cfg: Config, bench_cycles: Sequence[str] | None) -> list[str]:
+    return list(bench_cycles or [cfg.cycle_path(c) for c in cfg.codegen.windows])
+
+
+def request_key(cfg: Config, prefix: str | None,
+                bench_cycles: Sequence[str] | None = None) -> dict:
+    """The stamp's inputs part of render_dp's generation, from the config alone."""
+    cfg = with_prefix(cfg, prefix)
+    return _key(cfg, _cycles(cfg, bench_cycles))
+
+
 def render_dp(cfg: Config, prefix: str | None, command: str,
               bench_cycles: Sequence[str] | None = None,
               formats: Sequence[str] = (),
@@ -101,18 +121,12 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
     # reuse stamp name the physics digest, as its model hash does
     ctx = physics_context(cfg, vehicle, preview.describe(), n, g, dp_hash(cfg),
                           cfg.physics_digest(), command)
-    bench_cycles = list(bench_cycles or [cfg.cycle_path(c) for c in cfg.codegen.windows])
+    bench_cycles = _cycles(cfg, bench_cycles)
     problems, bench_problems = golden_problems(cfg, vehicle, bench_cycles)
     ctx.update(controller="dp", num_inputs=0, cases=_golden(vehicle, cfg, problems, n, g),
                tol_objective=format(TOL_OBJECTIVE, "g"),
                tol_objective_float=format(TOL_OBJECTIVE_FLOAT, "g"), **guard_rows(n),
                **bench_context(bench_problems, problems), calibration=calibration)
-    p = ctx["prefix"]
-    # the physics (a user map by its contents), and where the golden windows come from
-    inputs = {"controller": "dp", "physics": cfg.physics_digest(),
-              "windows": list(cfg.codegen.windows), "driver": cfg.to_dict()["driver"]}
-    stamp = {"prefix": p, "controller": "dp",
-             "inputs_sha256": inputs_digest(inputs, p, bench_cycles),
-             "weights_sha256": ctx["weights_hash"]}
+    stamp = _key(cfg, bench_cycles) | {"weights_sha256": ctx["weights_hash"]}
     stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     return render_files(ctx, formats), stamp

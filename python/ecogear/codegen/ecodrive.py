@@ -2,7 +2,7 @@
 same blocked layers as the gear-only network's, codegen.nn.layers_context), the shield's step
 model constants, and the self-test's golden vectors: ONNX Runtime's outputs on horizons of the
 config's routes along cruise control's trajectory, the decisions from the Python shield
-(ecogear.ecodrive.net.decision)."""
+(ecogear.ecodrive.decide.decision)."""
 
 from __future__ import annotations
 
@@ -15,19 +15,20 @@ import numpy as np
 from .. import __version__
 from ..config import Config
 from ..cycles import KMH, MAX_GRADE
+from ..ecodrive.decide import decision
 from ..ecodrive.features import SLACK_KMH, TIME_UNIT_W, end_speeds, inputs
 from ..ecodrive.mission import band
-from ..ecodrive.net import decision
 from ..ecodrive.physics import BISECTIONS
 from ..ecodrive.setup import EcoSetup
 from ..ecodrive.sim import TOL_MPS, simulate
 from ..motor import SPEED_FLOOR_RAD_S
+from ..nn.manifest import MOTOR_MAP, read_manifest
 from ..solvers.ecomap import EcoMapParams, EcoMapTable
 from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
 from .calibration import cal_stamp
 from .context import c_string, dlit, lit
 from .integrity import integrity_context
-from .nn import TOL_MARGIN, layers_context, load_network
+from .nn import TOL_MARGIN, layers_context, load_network, model_config
 from .output import inputs_digest
 from .templates import render_files
 
@@ -53,7 +54,7 @@ def _reference(model, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def authority_points(s: EcoSetup) -> list[tuple]:
     """Every horizon along cruise control's trajectory on the config's routes where the
     routine has authority: (grade, limit, speed, gear), in route order."""
-    from ..ecodrive.controllers import CruiseControl
+    from ..ecodrive.cruise import CruiseControl
 
     k = s.horizon
     out = []
@@ -155,6 +156,20 @@ def setup_of(manifest: dict, model_dir: Path, cfg: Config | None = None) -> EcoS
                     EcoMapParams(**manifest["problem"]["eco_map"]), EcoMapTable(vehicle))
 
 
+def _key(manifest: dict, cfg: Config) -> dict:
+    # the routine's golden and benchmark horizons come from the config's routes (in the
+    # manifest), never from benchmark cycles
+    p = cfg.codegen.prefix
+    return {"prefix": p, "controller": "ecodrive", "inputs_sha256": inputs_digest(manifest, p, [])}
+
+
+def render_key(model_dir: Path, prefix: str | None,
+               bench_cycles: Sequence[str] | None = None) -> dict:
+    """The stamp's inputs part of render_ecodrive's generation, from the manifest alone."""
+    manifest = read_manifest(model_dir, only=("model.onnx", MOTOR_MAP))
+    return _key(manifest, model_config(model_dir, manifest, prefix))
+
+
 def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
                     bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
                     calibration: bool = False) -> tuple[dict[str, str], dict]:
@@ -213,10 +228,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     ctx["cases"] = _golden(model, s, ctx, time_w, points)
     ctx.update(_bench(points))
     ctx.update(_ecu(s))
-    p = ctx["prefix"]
-    stamp = {"prefix": p, "controller": "ecodrive",
-             "inputs_sha256": inputs_digest(manifest, p, list(bench_cycles or [])),
-             "weights_sha256": ctx["weights_hash"]}
+    stamp = _key(manifest, cfg) | {"weights_sha256": ctx["weights_hash"]}
     stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     if "a2l" in formats:  # the measurement's limits, from the routine (ecu_meas, --a2l)
         top = float(np.float32(vehicle.top_speed_mps))

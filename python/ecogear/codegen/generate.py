@@ -8,12 +8,12 @@ build (an FMU: codegen.fmu).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 from ..config import Config
 from ..errors import EcogearError
-from .dp import render_dp
-from .output import write
+from .output import previous_stamp, reuse, same_request, write
 from .targets import TARGETS
 
 FORMATS = ("fmu",)  # written over a host build; `--target fmu` on the command line
@@ -36,18 +36,30 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
         raise EcogearError("--a2l: needs a cross target (the host build links the routine as a "
                            "shared library, whose addresses are not fixed)")
     if controller == "dp":
+        from . import dp  # numba's import (a second) only where the DP is generated
+
         assert cfg is not None
-        files, stamp = render_dp(cfg, prefix, command, bench_cycles, formats, calibration)
+        key = dp.request_key(cfg, prefix, bench_cycles)
+        render = partial(dp.render_dp, cfg)
     else:  # the network of the problem the model folder was trained for
         assert model_dir is not None
         from ..nn.manifest import read_manifest
         from ..problems import of_manifest
 
         routine = of_manifest(read_manifest(model_dir, only=()))
-        files, stamp = routine.render(model_dir, prefix, command, bench_cycles, formats,
-                                      calibration)
+        key = routine.render_key(model_dir, prefix, bench_cycles)
+        render = partial(routine.render, model_dir)
+    key |= {"target": target, "formats": list(formats), "calibration": calibration}
+    previous = previous_stamp(out)
+    if same_request(previous, key):  # nothing to render: the same inputs made OUT
+        assert previous is not None
+        reuse(out, previous, target, do_build, formats)
+        return {"unchanged": True, **previous}
+    files, stamp = render(prefix, command, bench_cycles, formats, calibration)
+    assert {k: stamp[k] for k in ("prefix", "controller", "inputs_sha256")} == {
+        k: key[k] for k in ("prefix", "controller", "inputs_sha256")}
     stamp["target"] = target
     if formats:
         stamp["formats"] = list(formats)
-    unchanged = write(out, files, stamp, target, do_build, formats)
-    return {"unchanged": unchanged, **stamp}
+    write(out, files, stamp, target, do_build, formats)
+    return {"unchanged": False, **stamp}

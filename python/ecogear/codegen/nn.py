@@ -17,7 +17,7 @@ from ..config import Config, config_from_dict
 from ..errors import EcogearError
 from ..nn.decision import shielded_argmax, with_margin
 from ..nn.features import window_features
-from ..nn.manifest import load_onnx, weights_digest
+from ..nn.manifest import MOTOR_MAP, load_onnx, read_manifest, weights_digest
 from ..nn.spec import NetSpec
 from ..vehicle import Vehicle
 from .calibration import cal_stamp
@@ -169,8 +169,7 @@ def load_network(model_dir: Path, prefix: str | None
     """model.onnx, the manifest (its file hashes verified), the config it records (with
     --prefix) and the graph's IR, whose weights must match the manifest's hash."""
     model, manifest = load_onnx(model_dir)
-    cfg = with_prefix(config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
-                                       model_dir), prefix)
+    cfg = model_config(model_dir, manifest, prefix)
     ir = read_graph(model, f"{model_dir}/model.onnx")
     digest = weights_digest([(layer.weight, layer.bias) for layer in ir.layers],
                             ir.softargmax_k)
@@ -178,6 +177,26 @@ def load_network(model_dir: Path, prefix: str | None
         raise EcogearError(f"{model_dir}/manifest.json: weights_sha256 does not match the "
                            f"weights in model.onnx ({digest[:12]})")
     return model, manifest, cfg, ir
+
+
+def model_config(model_dir: Path, manifest: dict, prefix: str | None) -> Config:
+    """The config a model folder's manifest records, with --prefix."""
+    return with_prefix(config_from_dict(manifest["config"], f"{model_dir}/manifest.json: config",
+                                        model_dir), prefix)
+
+
+def _key(manifest: dict, cfg: Config, bench_cycles: Sequence[str] | None) -> dict:
+    p = cfg.codegen.prefix
+    cycles = list(bench_cycles or [cfg.cycle_path(c) for c in cfg.codegen.windows])
+    return {"prefix": p, "controller": "nn", "inputs_sha256": inputs_digest(manifest, p, cycles)}
+
+
+def render_key(model_dir: Path, prefix: str | None,
+               bench_cycles: Sequence[str] | None = None) -> dict:
+    """The stamp's inputs part of render's generation, from the manifest alone (its files'
+    hashes verified, as load_network does)."""
+    manifest = read_manifest(model_dir, only=("model.onnx", MOTOR_MAP))
+    return _key(manifest, model_config(model_dir, manifest, prefix), bench_cycles)
 
 
 def render(model_dir: Path, prefix: str | None, command: str,
@@ -197,10 +216,7 @@ def render(model_dir: Path, prefix: str | None, command: str,
                    net["softargmax_k"], net["use_grade"])
     ctx.update(_golden(model, spec, vehicle, problems, ctx["N"], ctx["G"], ctx["margin"]))
     ctx.update(bench_context(bench_problems, problems))
-    p = ctx["prefix"]
-    stamp = {"prefix": p, "controller": "nn",
-             "inputs_sha256": inputs_digest(manifest, p, bench_cycles),
-             "weights_sha256": ctx["weights_hash"]}
+    stamp = _key(manifest, cfg, bench_cycles) | {"weights_sha256": ctx["weights_hash"]}
     stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     return render_files(ctx, formats), stamp
 

@@ -1,6 +1,7 @@
-"""What happens to the rendered files: the reuse stamp (a hash of every input), the atomic
-swap into OUT (the previous OUT comes back if anything fails), the CMake build for a target
-and the output formats written over the build (the FMU)."""
+"""What happens to the rendered files: the reuse stamp (a hash of every input, checked before
+anything is rendered), the atomic swap into OUT (the previous OUT comes back if anything
+fails), the CMake build for a target and the output formats written over the build (the
+FMU)."""
 
 from __future__ import annotations
 
@@ -25,16 +26,21 @@ from .targets import TARGETS
 # generator command line and the output path are provenance only, so `--out gen` and an
 # absolute path, or reordered arguments, are the same generation.
 NOT_HASHED = ("command", "out")
+STAMP = ".ecogear-codegen.json"  # OUT's reuse stamp
 
 
 def inputs_digest(manifest: dict, prefix: str, bench_cycles: Sequence[str] = BUNDLED) -> str:
     """SHA-256 of everything the generated files depend on: the manifest (weights, config,
-    preview, margin, file hashes), the prefix, the ecogear version, the templates, C runtime
-    and bundled cycles (golden and benchmark windows) as shipped, and any user cycle the
-    benchmark windows come from."""
+    preview, margin, file hashes), the prefix, the ecogear version, the generator's own code
+    (the whole package: the golden vectors come from its physics and controllers), the
+    templates, C runtime and bundled cycles (golden and benchmark windows) as shipped, and
+    any user cycle the benchmark windows come from."""
     from importlib import resources
 
     h = hashlib.sha256()
+    package = Path(str(resources.files("ecogear")))
+    for f in sorted(package.rglob("*.py")):
+        h.update(f.relative_to(package).as_posix().encode() + b"\0" + f.read_bytes())
     for c in bench_cycles:
         h.update(c.encode() + b"\0")
         if c not in BUNDLED:
@@ -60,31 +66,52 @@ def _run(cmd: list[str]) -> None:
         raise EcogearError(f"build failed: {shlex.join(cmd)}")
 
 
-def build(out: Path, target: str) -> None:
+def build(out: Path, target: str, configured: bool = False) -> None:
+    """CMake's build of OUT for `target`; configured: OUT/build was configured for it before
+    (its CMakeCache.txt is there), so the build step alone."""
     bdir = out / "build"
-    cmd = ["cmake", "-S", str(out), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"]
-    t = TARGETS[target]
-    if t.cross:
-        cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={(out / 'cmake' / t.toolchain).resolve()}")
-    _run(cmd)
+    if not (configured and (bdir / "CMakeCache.txt").is_file()):
+        cmd = ["cmake", "-S", str(out), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"]
+        t = TARGETS[target]
+        if t.cross:
+            cmd.append(f"-DCMAKE_TOOLCHAIN_FILE={(out / 'cmake' / t.toolchain).resolve()}")
+        _run(cmd)
     _run(["cmake", "--build", str(bdir), "-j", "2"])
 
 
-def write(out: Path, files: dict[str, str], stamp: dict, target: str, do_build: bool,
-          formats: Sequence[str] = ()) -> bool:
-    """The rendered files into OUT, atomically, built for `target` if asked, and each output
-    format written over them (`fmu`). Unchanged inputs (the same stamp) rewrite nothing:
-    --build is then an incremental CMake build. Returns whether OUT was unchanged."""
-    stamp_path = out / ".ecogear-codegen.json"
+def previous_stamp(out: Path) -> dict | None:
+    """OUT's reuse stamp, if it has a readable one."""
     try:
-        same = stamp_path.is_file() and json.loads(stamp_path.read_text()) == stamp
-    except (json.JSONDecodeError, OSError):
-        same = False
-    if same:
-        if do_build:
-            build(out, target)
-            package(out, formats, stamp["prefix"], True)
-        return True
+        stamp = json.loads((out / STAMP).read_text())
+    except (json.JSONDecodeError, OSError, UnicodeDecodeError):
+        return None
+    return stamp if isinstance(stamp, dict) else None
+
+
+def same_request(previous: dict | None, key: dict) -> bool:
+    """Whether a stamp answers this request: the key's fields (the inputs' digest, the
+    prefix, the target, the output formats and the calibration) all equal. A stamp leaves
+    out formats and calibration when there are none."""
+    if previous is None:
+        return False
+    have = {"formats": [], "calibration": False, **previous}
+    return all(have.get(k) == v for k, v in key.items())
+
+
+def reuse(out: Path, stamp: dict, target: str, do_build: bool,
+          formats: Sequence[str] = ()) -> None:
+    """OUT as it is (its stamp answers the request): only built again (CMake's incremental
+    build, which configures again by itself if a CMakeLists.txt changed) and each output
+    format written over it."""
+    if do_build:
+        build(out, target, configured=True)
+        package(out, formats, stamp["prefix"], True)
+
+
+def write(out: Path, files: dict[str, str], stamp: dict, target: str, do_build: bool,
+          formats: Sequence[str] = ()) -> None:
+    """The rendered files into OUT, atomically, built for `target` if asked, and each output
+    format written over them (`fmu`)."""
     parent = out.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     try:
@@ -99,7 +126,7 @@ def write(out: Path, files: dict[str, str], stamp: dict, target: str, do_build: 
             for rel, text in files.items():
                 (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
                 (tmp / rel).write_text(text, encoding="utf-8")
-            (tmp / ".ecogear-codegen.json").write_text(json.dumps(stamp), encoding="utf-8")
+            (tmp / STAMP).write_text(json.dumps(stamp), encoding="utf-8")
         except OSError as e:
             raise EcogearError(f"{out}: cannot write the generated files: {e.strerror}") from None
         if out.exists():
@@ -120,7 +147,6 @@ def write(out: Path, files: dict[str, str], stamp: dict, target: str, do_build: 
         raise
     if backup is not None:
         shutil.rmtree(backup, ignore_errors=True)
-    return False
 
 
 def package(out: Path, formats: Sequence[str], prefix: str, with_binary: bool) -> None:

@@ -4,6 +4,7 @@ and a copy of the C runtime."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import jinja2
@@ -12,10 +13,16 @@ from ..resources import runtime_dir, templates_dir
 from .targets import CROSS, TARGETS
 
 
+@functools.cache
 def _env() -> jinja2.Environment:
+    # one per process (its compiled templates reused); compiling them again in every process
+    # costs half a second, so the compiled code is kept in Jinja's bytecode cache (a folder
+    # of this user's under the temporary directory; an entry whose template changed is
+    # compiled again)
     return jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())),
                               undefined=jinja2.StrictUndefined, trim_blocks=True,
-                              lstrip_blocks=True, keep_trailing_newline=True)
+                              lstrip_blocks=True, keep_trailing_newline=True,
+                              bytecode_cache=jinja2.FileSystemBytecodeCache())
 
 
 # template -> generated file, for every controller, then per controller

@@ -1,6 +1,6 @@
-"""The eco-drive controllers beside the network: cruise control, the exact MPC in receding
-horizon (dp), and the DP over each whole stretch the controller has authority over, with the
-whole route known (dp-route, the bound)."""
+"""The eco-drive controllers beside the network and cruise control (ecogear.ecodrive.cruise):
+the exact MPC in receding horizon (dp), and the DP over each whole stretch the controller has
+authority over, with the whole route known (dp-route, the bound)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,12 @@ import numpy as np
 
 from ..config import Config
 from ..cycles import KMH
+from .cruise import CruiseControl
 from .dp import Lattice, MissionTable, Plan, Weights, lattice_for, solve
 from .mission import Mission, band, has_authority
 from .physics import DistanceModel
 from .setup import EcoSetup
-from .sim import Decision, DriverModel, Observation, simulate
+from .sim import Decision, Observation, simulate
 
 FOLLOW_MPS = 1e-5  # the car is on the plan (the band's float32 top moves it by 4e-7 m/s)
 
@@ -30,22 +31,6 @@ def authority_steps(hi: np.ndarray, cfg: Config) -> int:
     authority (at least one: the caller has it at step 0)."""
     off = [k for k, h in enumerate(hi) if not has_authority(float(h), cfg.ecodrive)]
     return max(off[0] if off else len(hi), 1)
-
-
-class CruiseControl:
-    """Cruise control: the driver model at the set speed (or the limit), eco-map's gears."""
-
-    name = "cc"
-
-    def __init__(self, driver: DriverModel) -> None:
-        self.driver = driver
-
-    def reset(self, mission: Mission) -> None:
-        self.driver.reset()
-
-    def decide(self, obs: Observation) -> Decision:
-        return self.driver.decide(obs.speed, float(obs.mission.grade[obs.i]), float(obs.hi[0]),
-                                  obs.set_speed, obs.gear)
 
 
 class _Tables:

@@ -26,7 +26,8 @@ import torch
 from ..config import Config
 from ..errors import EcogearError
 from ..solvers.ecomap import EcoMapParams
-from .controllers import CruiseControl, DPController, GearOnlyCruise, RouteDPController
+from .controllers import DPController, GearOnlyCruise, RouteDPController
+from .cruise import CruiseControl
 from .mission import Mission
 from .names import CALIBRATED, CONTROLLERS
 from .pcc import PCCRule

@@ -1,56 +1,23 @@
-"""The trained eco-drive network as a closed-loop controller: its first step's end speed and
-the argmax of its first pair, which the shield then makes drivable (as the C does). The
-decision from the first step's outputs is one function, also what the code generator's
-golden vectors come from (there from ONNX Runtime's outputs)."""
+"""The trained eco-drive network as a closed-loop controller: its first step's outputs, from
+which ecogear.ecodrive.decide asks for an end speed and a gear (the shield then makes them
+drivable, as the C does)."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from ..nn.model import GearNet
-from .features import end_speeds, inputs
+from .decide import asked
+from .features import inputs
 from .mission import Mission
-from .physics import DistanceModel
-from .sim import Decision, Observation, shield
-
-STATUS_OK, STATUS_SHIELDED = 0, 2
+from .sim import Decision, Observation
 
 
 def first_outputs(net: GearNet, x: np.ndarray) -> np.ndarray:
     """The first step's outputs (B, G + 1) of input vectors (B, inputs)."""
     with torch.no_grad():
         return net.outputs(torch.from_numpy(np.ascontiguousarray(x, np.float32)))[:, 0].numpy()
-
-
-def asked(out: np.ndarray, hi0: float, lo0: float, v0: float, num_gears: int,
-          margin: float = 0.0, gear: int = 0) -> Decision:
-    """What the network asks for, from its first step's outputs (G logits, the raw speed);
-    margin: added to the logit of the current gear (a calibrated routine's shift margin)."""
-    z = np.array(out[:num_gears], np.float32)
-    if margin:
-        z[gear] += np.float32(margin)
-    v1 = float(end_speeds(out[num_gears], hi0, lo0))
-    return Decision(v1, int(np.argmax(z)), scores=z.astype(np.float64))
-
-
-@dataclass(frozen=True)
-class Shielded:
-    gear: int
-    speed: float
-    status: int  # OK, or SHIELDED where the shield moved the speed or the gear
-    margin: float  # the first pair's top-2 logit margin (a near-tie if small)
-
-
-def decision(model: DistanceModel, out: np.ndarray, hi0: float, lo0: float, v0: float,
-             grade0: float, margin: float = 0.0, gear: int = 0) -> Shielded:
-    want = asked(out, hi0, lo0, v0, model.num_gears, margin, gear)
-    s = shield(model, v0, grade0, hi0, lo0, want)
-    top = np.sort(np.asarray(want.scores))
-    return Shielded(s.gear, s.speed, STATUS_SHIELDED if s.clipped or s.regeared else STATUS_OK,
-                    float(top[-1] - top[-2]))
 
 
 class FirstStep:

@@ -29,6 +29,9 @@ class Problem:
     manifest_section: Callable[[Config, dict], dict]
     # (model_dir, prefix, command, bench_cycles, formats, calibration) -> (files, stamp)
     render: Callable[..., tuple[dict[str, str], dict]]
+    # (model_dir, prefix, bench_cycles) -> the stamp's inputs part (prefix, controller,
+    # inputs_sha256), cheap: an unchanged generation is known before anything is rendered
+    render_key: Callable[..., dict]
     # a line on what training achieved, for ecogear-train's output
     summary: Callable[[dict], str]
     # ecogear-eval: (cfg, args) -> results, and results -> Markdown / terminal text

@@ -46,6 +46,12 @@ def _render(*args: Any, **kw: Any) -> tuple[dict[str, str], dict]:
     return render_ecodrive(*args, **kw)
 
 
+def _render_key(*args: Any, **kw: Any) -> dict:
+    from ..codegen.ecodrive import render_key
+
+    return render_key(*args, **kw)
+
+
 def _summary(m: dict) -> str:
     return (f"trained {m['epochs']} epochs in {m['rounds']} rounds on {m['windows']} windows "
             f"in {m['seconds']:.1f} s; closed-loop gap to the exact MPC at "
@@ -91,8 +97,8 @@ def _bench_table(res: dict, markdown: bool = False) -> str:
 DEFAULT_CONTROLLERS = ("cc", "pcc", "dp", "dp-route")
 
 PROBLEM = Problem("ecodrive", "speed within a band and the gear together along distance",
-                  ("ecodrive", "epochs"), _train, _section, _render, _summary, _evaluate,
-                  _markdown, _markdown, _bench, _bench_table,
+                  ("ecodrive", "epochs"), _train, _section, _render, _render_key, _summary,
+                  _evaluate, _markdown, _markdown, _bench, _bench_table,
                   sweep_baselines=("cc", "pcc", "dp"), headline="cc",
                   gap_field="objective_at_cc_time_kwh", entries_key="routes",
                   has_preview=False)

@@ -34,6 +34,12 @@ def _render(*args: Any, **kw: Any) -> tuple[dict[str, str], dict]:
     return render(*args, **kw)
 
 
+def _render_key(*args: Any, **kw: Any) -> dict:
+    from ..codegen.nn import render_key
+
+    return render_key(*args, **kw)
+
+
 def _summary(m: dict) -> str:
     out = sum(d["windows"] for d in m.get("dropped_windows", ()))
     left = f" ({out} beyond the vehicle left out)" if out else ""
@@ -86,6 +92,6 @@ DEFAULT_CONTROLLERS = ("dp", "bonmin", "rule", "rule-tuned", "eco-map")
 
 PROBLEM = Problem("gearshift", "the gear over a given speed trace (time steps)",
                   ("training", "epochs"), _train,
-                  _section, _render, _summary, _evaluate, _markdown, _text, _bench,
+                  _section, _render, _render_key, _summary, _evaluate, _markdown, _text, _bench,
                   _bench_table, sweep_baselines=("dp", "eco-map", "rule-tuned"),
                   headline="eco-map")
