@@ -20,10 +20,14 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 VPY=.venv/bin/python
 # The venv's own pip (Python 3.11's, 23.2) takes 90 s to resolve the test extras against
-# the package indexes; a current one 55 s. --no-compile: the bytecode of the 13,000
-# installed modules (75 s) is left to the first import of the modules a run uses.
+# the package indexes, a current one 55 s. (Not --no-compile, though it installs 75 s
+# faster: with PYTHONDONTWRITEBYTECODE set, as on this machine, nothing would ever be
+# compiled but on every import, and torch's import takes 20 s instead of 3.)
 "$VPY" -m pip install -q "pip>=25"
 # torch first, pinned: this spec takes the local CPU build; anything else may pull CUDA.
 "$VPY" -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '2.13.0')" 2>/dev/null \
-  || "$VPY" -m pip install -q --no-compile torch==2.13.0
-"$VPY" -m pip install -q --no-compile -e ".[test]"
+  || "$VPY" -m pip install -q torch==2.13.0
+"$VPY" -m pip install -q -e ".[test]"
+# ecogear's own bytecode, once: with PYTHONDONTWRITEBYTECODE set (as on this machine) every
+# CLI process would compile the package from source again (0.2 s each, some 150 in the suite)
+"$VPY" -m compileall -q python >/dev/null

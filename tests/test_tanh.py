@@ -4,7 +4,10 @@
   start); on each negative one it must give exactly minus the positive result (so the bound
   covers all 2.2e9 finite floats below 10 in magnitude); from 10.0 to inf it is exactly 1.0
   (every 4096th float32 checked), as torch.tanh; plus the special values. The SSE2 path
-  must give bit-identical results on every non-negative one.
+  must give bit-identical results on every non-negative one. Where the polynomials' products
+  are subnormal (x from 2^-76 to 2^-37) the sweep runs with subnormal results flushed to
+  zero, bit-identical by the argument in tests/tanh_exhaustive.py and checked so on every
+  64th input of the region.
 - ARM: the NEON paths under qemu (AArch32 on a Cortex-A15 and AArch64 on a Cortex-A53:
   every 101st float32 of [0, 10) and their negatives, 2.2e7 inputs) and the Cortex-M7's
   assembly on qemu's MPS2 board (every 341st, 6.4e6), against double-precision tanh."""
@@ -54,6 +57,11 @@ def test_tanh_exhaustive_error_bound(request, tmp_path):
           f"{res['not_odd']}/{res['out_of_range']}")
     assert res["inputs"] > 1.09e9
     assert (res["vector_differs"], res["not_odd"], res["out_of_range"]) == (0, 0, 0)
+    # where the polynomials' products are subnormal the sweep ran with subnormal results
+    # flushed to zero: every 64th input of that region computed both ways, bit-identical
+    # (tests/tanh_exhaustive.py)
+    assert res["ftz_region"] == [2.0 ** -76, 2.0 ** -37]
+    assert res["ftz_cross_checked"] > 5.1e6 and res["ftz_differs"] == 0
     assert res["max_abs_error"] <= MAX_ABS_ERROR
     # [10, inf] (every 4096th float32, and inf) is 1.0 exactly, as torch.tanh gives
     lib, fp = _lib(tmp_path)
