@@ -111,8 +111,9 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
               bench_cycles: Sequence[str] | None = None,
               formats: Sequence[str] = (),
               calibration: bool = False) -> tuple[dict[str, str], dict]:
-    """The generated files of the DP routine and their reuse stamp. calibration: the shift
-    cost, the dwell and the guard's limits read at run time from PREFIX_calibration."""
+    """The generated files of the DP routine and the reuse stamp's derived part (request_key:
+    its inputs part). calibration: the shift cost, the dwell and the guard's limits read at
+    run time from PREFIX_calibration."""
     cfg = with_prefix(cfg, prefix)
     vehicle = Vehicle(cfg)
     n, g = cfg.problem.horizon, vehicle.num_gears
@@ -127,6 +128,6 @@ def render_dp(cfg: Config, prefix: str | None, command: str,
                tol_objective=format(TOL_OBJECTIVE, "g"),
                tol_objective_float=format(TOL_OBJECTIVE_FLOAT, "g"), **guard_rows(n),
                **bench_context(bench_problems, problems), calibration=calibration)
-    stamp = _key(cfg, bench_cycles) | {"weights_sha256": ctx["weights_hash"]}
+    stamp = {"weights_sha256": ctx["weights_hash"]}
     stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     return render_files(ctx, formats), stamp

@@ -173,7 +173,8 @@ def render_key(model_dir: Path, prefix: str | None,
 def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
                     bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
                     calibration: bool = False) -> tuple[dict[str, str], dict]:
-    """The eco-drive routine's files and their reuse stamp."""
+    """The eco-drive routine's files and the reuse stamp's derived part (render_key: its
+    inputs part)."""
     from ..errors import EcogearError
 
     model, manifest, cfg, ir = load_network(model_dir, prefix)
@@ -228,7 +229,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     ctx["cases"] = _golden(model, s, ctx, time_w, points)
     ctx.update(_bench(points))
     ctx.update(_ecu(s))
-    stamp = _key(manifest, cfg) | {"weights_sha256": ctx["weights_hash"]}
+    stamp = {"weights_sha256": ctx["weights_hash"]}
     stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     if "a2l" in formats:  # the measurement's limits, from the routine (ecu_meas, --a2l)
         top = float(np.float32(vehicle.top_speed_mps))

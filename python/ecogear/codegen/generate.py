@@ -39,7 +39,7 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
         from . import dp  # numba's import (a second) only where the DP is generated
 
         assert cfg is not None
-        key = dp.request_key(cfg, prefix, bench_cycles)
+        inputs = dp.request_key(cfg, prefix, bench_cycles)
         render = partial(dp.render_dp, cfg)
     else:  # the network of the problem the model folder was trained for
         assert model_dir is not None
@@ -47,17 +47,16 @@ def generate(model_dir: Path | None, out: Path, target: str, prefix: str | None,
         from ..problems import of_manifest
 
         routine = of_manifest(read_manifest(model_dir, only=()))
-        key = routine.render_key(model_dir, prefix, bench_cycles)
+        inputs = routine.render_key(model_dir, prefix, bench_cycles)
         render = partial(routine.render, model_dir)
-    key |= {"target": target, "formats": list(formats), "calibration": calibration}
+    key = inputs | {"target": target, "formats": list(formats), "calibration": calibration}
     previous = previous_stamp(out)
     if same_request(previous, key):  # nothing to render: the same inputs made OUT
         assert previous is not None
         reuse(out, previous, target, do_build, formats)
         return {"unchanged": True, **previous}
-    files, stamp = render(prefix, command, bench_cycles, formats, calibration)
-    assert {k: stamp[k] for k in ("prefix", "controller", "inputs_sha256")} == {
-        k: key[k] for k in ("prefix", "controller", "inputs_sha256")}
+    files, derived = render(prefix, command, bench_cycles, formats, calibration)
+    stamp = inputs | derived  # the inputs part computed once, above
     stamp["target"] = target
     if formats:
         stamp["formats"] = list(formats)

@@ -202,9 +202,9 @@ def render_key(model_dir: Path, prefix: str | None,
 def render(model_dir: Path, prefix: str | None, command: str,
            bench_cycles: Sequence[str] | None = None, formats: Sequence[str] = (),
            calibration: bool = False) -> tuple[dict[str, str], dict]:
-    """The generated files and their reuse stamp. bench_cycles: where the benchmark's
-    windows come from (default: the bundled cycles); calibration: the margin and the guard's
-    limits read at run time from PREFIX_calibration."""
+    """The generated files and the reuse stamp's derived part (render_key: its inputs part).
+    bench_cycles: where the benchmark's windows come from (default: the bundled cycles);
+    calibration: the margin and the guard's limits read at run time from PREFIX_calibration."""
     model, manifest, cfg, ir = load_network(model_dir, prefix)
     vehicle = Vehicle(cfg)
     ctx = _context(ir, manifest, cfg, vehicle, model_dir, command)
@@ -216,7 +216,7 @@ def render(model_dir: Path, prefix: str | None, command: str,
                    net["softargmax_k"], net["use_grade"])
     ctx.update(_golden(model, spec, vehicle, problems, ctx["N"], ctx["G"], ctx["margin"]))
     ctx.update(bench_context(bench_problems, problems))
-    stamp = _key(manifest, cfg, bench_cycles) | {"weights_sha256": ctx["weights_hash"]}
+    stamp = {"weights_sha256": ctx["weights_hash"]}
     stamp |= cal_stamp(ctx)  # the A2L's limits: narrowed, never widened
     return render_files(ctx, formats), stamp
 

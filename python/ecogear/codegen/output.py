@@ -22,10 +22,6 @@ from ..errors import EcogearError
 from ..resources import runtime_dir, templates_dir
 from .targets import TARGETS
 
-# Left out of the reuse stamp (as acados keeps a list of fields out of its hash): the
-# generator command line and the output path are provenance only, so `--out gen` and an
-# absolute path, or reordered arguments, are the same generation.
-NOT_HASHED = ("command", "out")
 STAMP = ".ecogear-codegen.json"  # OUT's reuse stamp
 
 

@@ -27,7 +27,8 @@ class Problem:
     train: Callable[..., Any]
     # the training metrics -> the manifest's problem-specific entries
     manifest_section: Callable[[Config, dict], dict]
-    # (model_dir, prefix, command, bench_cycles, formats, calibration) -> (files, stamp)
+    # (model_dir, prefix, command, bench_cycles, formats, calibration) -> (files, the reuse
+    # stamp's part derived from the inputs: the weights' hash, the calibration's limits)
     render: Callable[..., tuple[dict[str, str], dict]]
     # (model_dir, prefix, bench_cycles) -> the stamp's inputs part (prefix, controller,
     # inputs_sha256), cheap: an unchanged generation is known before anything is rendered
