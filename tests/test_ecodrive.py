@@ -226,6 +226,7 @@ def test_the_receding_dp_approaches_the_whole_route_dp(truck4):
     assert dp.over_violations == dp.under_violations == 0
 
 
+@pytest.mark.slow  # Ipopt and Bonmin solves: 4 s
 def test_continuous_speeds_improve_the_dp_window_by_little_and_bonmin_no_further(truck4):
     """The speed lattice's error, window by window on ±3 % hills: Ipopt moving the DP plan's
     end speeds off the lattice (its gears kept) finds a plan no dearer and less than 0.2 %

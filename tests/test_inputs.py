@@ -11,7 +11,7 @@ import pytest
 from ecogear.config import load_config
 from ecogear.motor import RPM, generate_map
 
-from .conftest import run_cli
+from .conftest import run_cli, run_main
 
 
 def _map_csv(path: Path, keep=lambda t, n: True, eff: bool = False, percent: bool = False,
@@ -60,13 +60,13 @@ def _error_line(r) -> str:
 def test_a_map_short_of_the_envelope_is_refused(tmp_path, keep, missing):
     csv = _map_csv(tmp_path / "map.csv", keep)
     cfg = _config_with_map(tmp_path, csv)
-    r = run_cli("ecogear-eval", "--config", str(cfg), "--controller", "rule", "--no-progress")
+    r = run_main("ecogear-eval", "--config", str(cfg), "--controller", "rule", "--no-progress")
     line = _error_line(r)
     assert line.startswith(f"ecogear-eval: error: {csv}: the map does not cover the motor's "
                            "envelope: ")
     assert missing in line and "motor.allow_extrapolation = true" in line
     ok = _config_with_map(tmp_path, csv, "allow_extrapolation = true\n")
-    r = run_cli("ecogear-eval", "--config", str(ok), "--controller", "rule", "--no-progress")
+    r = run_main("ecogear-eval", "--config", str(ok), "--controller", "rule", "--no-progress")
     assert r.returncode == 0, r.stderr
 
 

@@ -25,7 +25,7 @@ from ecogear.sim import simulate
 from ecogear.solvers.rules import RuleController, RuleParams
 from ecogear.vehicle import Vehicle
 
-from .conftest import DECAY_MARGIN, host_and_target_lines, run_cli
+from .conftest import DECAY_MARGIN, host_and_target_lines, run_cli, run_main
 
 C_DIR = Path(__file__).parent / "c"
 ARM_CC = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-fno-math-errno",
@@ -182,15 +182,15 @@ def test_recorded_csv_errors_name_the_line(tmp_path, edit, message):
 def test_recorded_needs_its_folder(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text('[preview]\nmodel = "recorded"\n')
-    r = run_cli("ecogear-eval", "--config", str(cfg), "--controller", "rule")
+    r = run_main("ecogear-eval", "--config", str(cfg), "--controller", "rule")
     assert r.returncode == 2
     assert r.stderr.strip() == (f"ecogear-eval: error: {cfg}: preview.recorded_dir: needed "
                                 "for preview.model = 'recorded' (a folder of CYCLE.csv "
                                 "prediction logs)")
-    r = run_cli("ecogear-eval", "--preview", "recorded", "--controller", "rule")
+    r = run_main("ecogear-eval", "--preview", "recorded", "--controller", "rule")
     assert r.returncode == 2 and "--preview recorded: needs preview.recorded_dir" in r.stderr
     cfg.write_text('[preview]\nmodel = "crystal-ball"\n')
-    r = run_cli("ecogear-eval", "--config", str(cfg), "--controller", "rule")
+    r = run_main("ecogear-eval", "--config", str(cfg), "--controller", "rule")
     assert r.returncode == 2 and "preview.model: unknown model 'crystal-ball'" in r.stderr
 
 
