@@ -26,6 +26,7 @@ from ..cycles import KMH
 from ..nn.loss import binary_penalty
 from ..nn.model import GearNet
 from ..nn.spec import NetSpec
+from . import rollout as rollouts
 from .controllers import DPController
 from .features import SLACK_KMH, segments
 from .loss import StepModel, Weights, window_cost
@@ -129,6 +130,53 @@ def _closed_loop_states(s: EcoSetup, net: GearNet, missions: list[Mission],
     return out
 
 
+def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
+                       train_m: list[Mission], scorer: _Scorer, rng: np.random.Generator,
+                       gen: torch.Generator, best: dict[str, Any], log: list[dict[str, Any]],
+                       show_progress: bool, t0: float) -> dict[str, Any]:
+    """ecodrive.rollout_epochs of closed-loop rollouts (ecogear.ecodrive.rollout) from the
+    selected snapshot, in ecodrive.rounds rounds, each from the states the network's closed
+    loop drives into at that point; every round is scored as the window rounds are, and the
+    best snapshot of either phase is kept."""
+    tc, e = s.cfg.training, s.cfg.ecodrive
+    length = e.rollout_steps
+    rd = rollouts.roads(s, train_m)
+    opt = torch.optim.Adam(net.parameters(), lr=e.rollout_learning_rate)
+    per_round = -(-e.rollout_epochs // e.rounds)
+    epoch = 0
+    for rnd in range(e.rounds):
+        states = _closed_loop_states(s, net, train_m, rng)
+        point, v0, gear, time_w = rollouts.starts(rd, train_m, length, states)
+        total, count = 0.0, 0
+        for _ in range(per_round):
+            if epoch >= e.rollout_epochs:
+                break
+            perm = torch.randperm(len(point), generator=gen)
+            for i in range(0, len(point) - e.batch_size + 1, e.batch_size):
+                idx = perm[i: i + e.batch_size]
+                loss = rollouts.rollout_loss(net, model, w, rd, point[idx], v0[idx],
+                                             gear[idx], time_w[idx], length,
+                                             net.spec.softargmax_k, tc.w_binary)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * len(idx)
+                count += len(idx)
+            epoch += 1
+        gaps = scorer.gaps(net)
+        score = float(np.mean(gaps))
+        log.append({"epoch": epoch, "starts": len(point), "loss": total / max(count, 1),
+                    "gaps_pct": gaps})
+        if show_progress:
+            print(f"rollout round {rnd + 1}/{e.rounds}: epoch {epoch}, {len(point)} starts, "
+                  f"loss {total / max(count, 1):.4f}, closed-loop gap {score:+.3f} % "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        if score < best["score"]:
+            best = {"score": score, "epoch": epoch, "phase": "rollout",
+                    "net": copy.deepcopy(net.state_dict())}
+    return best
+
+
 def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
     cfg = s.cfg
     tc, e = cfg.training, cfg.ecodrive
@@ -151,6 +199,7 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
         points = [np.repeat(np.arange(m.num_steps), e.windows_per_point) for m in train_m]
         data = make_windows(s, train_m, points, rng)
         net = GearNet(spec)
+        gen = torch.Generator().manual_seed(tc.seed)
         x = torch.from_numpy(data.x)
         net.in_mean.copy_(x.mean(0))
         net.in_std.copy_(x.std(0).clamp_min(1e-3))
@@ -158,16 +207,15 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
         scale = tc.cost_scale_j or 10_000.0
         w = Weights(e.band_penalty_j_per_mps, cfg.problem.shift_cost_j, e.terminal_ke_weight,
                     scale)
+        scorer = _Scorer(s, val_m)
         opt = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
         # the relaxed cost is a few hundred elementwise tensor operations: compiled, they are
         # fused (4x faster here); batches all have one size, so it compiles once
         loss_fn = torch.compile(_loss, dynamic=False) if e.compile_loss else _loss
-        gen = torch.Generator().manual_seed(tc.seed)
-        scorer = _Scorer(s, val_m)
         epochs = e.epochs
         rounds = e.rounds
         per_round = -(-epochs // rounds)
-        best: dict[str, Any] = {"score": math.inf, "epoch": 0, "net": None}
+        best: dict[str, Any] = {"score": math.inf, "epoch": 0, "phase": "window", "net": None}
         history, scores = [], []
         epoch = 0
         for rnd in range(rounds):
@@ -208,14 +256,21 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                       f"{history[-1]:.4f}, closed-loop gap {score:+.3f} % "
                       f"({time.perf_counter() - t0:.0f} s)", flush=True)
             if score < best["score"]:
-                best = {"score": score, "epoch": epoch, "net": copy.deepcopy(net.state_dict())}
+                best = {"score": score, "epoch": epoch, "phase": "window",
+                        "net": copy.deepcopy(net.state_dict())}
         net.load_state_dict(best["net"])
+        sequences: list[dict[str, Any]] = []
+        if e.rollout_epochs:
+            best = _sequence_training(s, net, model, w, train_m, scorer, rng, gen, best,
+                                      sequences, show_progress, t0)
+            net.load_state_dict(best["net"])
         net.eval()
         return TrainResult(net, {
             "epochs": epochs, "rounds": rounds, "windows": len(bt),
             "final_loss": history[-1], "loss_history": history,
-            "selected_epoch": best["epoch"], "selected_score_pct": best["score"],
-            "round_scores": scores, "cost_scale_j": scale,
+            "selected_epoch": best["epoch"], "selected_phase": best["phase"],
+            "selected_score_pct": best["score"],
+            "round_scores": scores, "sequence_rounds": sequences, "cost_scale_j": scale,
             "validation_routes": [m.name for m in val_m],
             "time_weight_w": s.time_weight, "eco_map": dataclasses.asdict(s.eco_map),
             "motor_fit": s.vehicle.motor.poly.fit_report(),

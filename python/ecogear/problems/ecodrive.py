@@ -53,8 +53,11 @@ def _render_key(*args: Any, **kw: Any) -> dict:
 
 
 def _summary(m: dict) -> str:
-    return (f"trained {m['epochs']} epochs in {m['rounds']} rounds on {m['windows']} windows "
-            f"in {m['seconds']:.1f} s; closed-loop gap to the exact MPC at "
+    seq = m.get("sequence_rounds") or []
+    rollouts = (f" and {seq[-1]['epoch']} rollout epochs from {seq[-1]['starts']} starts"
+                if seq else "")
+    return (f"trained {m['epochs']} epochs in {m['rounds']} rounds on {m['windows']} windows"
+            f"{rollouts} in {m['seconds']:.1f} s; closed-loop gap to the exact MPC at "
             f"{m['time_weight_w'] / 1e3:.0f} kW on {', '.join(m['validation_routes'])}: "
             f"{m['selected_score_pct']:+.3f} % (mean)")
 

@@ -1,0 +1,140 @@
+"""Closed-loop sequence training of the eco-drive network (the eco-drive form of
+ecogear.nn.rollout): the network drives L consecutive steps of a training road from a state
+its own closed loop reached, each decision fed the horizon at its point, the speed its
+previous decision reached and the gear it chose, and is charged what the truck pays for each
+step (the chosen speed clipped to the band and the comfort limits as the shield clips it,
+its energy in the relaxed gear, λ Δt, the shift cost and the envelope's penalty), plus the
+relaxed plan of the window after the last step as the terminal cost.
+
+The window loss trusts the whole plan it scores, but in closed loop only the first step of
+each plan is driven and the plan is made again from the next point: a network whose plans
+are each nearly optimal can still wander by a few km/h around the speed the DP holds (on
+truck4's flat `regional`, ±3 km/h over 500 m). Rollouts charge that wandering directly.
+The gear fed forward is the argmax's one-hot with the soft-argmax's gradient
+(straight-through), as the controller sees a hard gear."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..cycles import KMH
+from ..nn.loss import binary_penalty
+from ..nn.model import GearNet
+from .features import SLACK_KMH, TIME_UNIT_W
+from .loss import COMFORT_J_PER_MPS2, StepModel, Weights, window_cost
+from .mission import Mission, band, has_authority
+from .setup import EcoSetup
+from .windows import authority
+
+
+@dataclass(frozen=True)
+class Roads:
+    """Every point's horizon of the training roads, end to end: (P, K) tensors."""
+
+    grade: torch.Tensor
+    hi: torch.Tensor
+    lo: torch.Tensor
+    steps: torch.Tensor  # (P,) steps with authority of the point's window
+    v_set: torch.Tensor  # (P,)
+    offsets: list[int]  # each mission's first point
+    engaged: np.ndarray  # (P,) bool: the controller has authority at the point
+
+
+def roads(s: EcoSetup, missions: list[Mission]) -> Roads:
+    e = s.cfg.ecodrive
+    k = s.horizon
+    parts = []
+    offsets, n = [], 0
+    for m in missions:
+        grade, limit = m.horizons(k)
+        hi, lo = band(limit, m.set_speed, e, s.cfg.driver.decel_mps2)
+        parts.append((grade, hi, lo, np.full(m.num_steps, m.set_speed, np.float32)))
+        offsets.append(n)
+        n += m.num_steps
+    grade, hi, lo, v_set = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    engaged = np.array([has_authority(float(h), e) for h in hi[:, 0]])
+    steps = authority(hi, e.min_speed_kmh * KMH)
+    return Roads(*(torch.from_numpy(np.ascontiguousarray(a, np.float32))
+                   for a in (grade, hi, lo)), torch.from_numpy(steps.astype(np.int64)),
+                 torch.from_numpy(v_set), offsets, engaged)
+
+
+def starts(r: Roads, missions: list[Mission], length: int,
+           states: list[tuple[np.ndarray, np.ndarray, float]]
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rollout starts where the controller has authority over all length + 1 points and the
+    closed loop was in its band there: (point, speed, gear, time weight) tensors."""
+    p_all, v_all, g_all, w_all = [], [], [], []
+    for off, m, (speeds, gears, w) in zip(r.offsets, missions, states, strict=True):
+        n = m.num_steps - length
+        if n <= 0:
+            continue
+        eng = r.engaged[off: off + m.num_steps]
+        # authority over the whole rollout: a sliding all() over length + 1 points
+        run = np.convolve(eng.astype(int), np.ones(length + 1, int), "valid")[:n]
+        lo0 = r.lo[off: off + n, 0].numpy()
+        ok = (run == length + 1) & (speeds[:n] >= lo0 - SLACK_KMH * KMH)
+        idx = np.flatnonzero(ok)
+        p_all.append(off + idx)
+        v_all.append(speeds[idx])
+        g_all.append(gears[idx])
+        w_all.append(np.full(len(idx), w))
+    cat = np.concatenate
+    return (torch.from_numpy(cat(p_all).astype(np.int64)),
+            torch.from_numpy(cat(v_all).astype(np.float32)),
+            torch.from_numpy(cat(g_all).astype(np.int64)),
+            torch.from_numpy(cat(w_all).astype(np.float32)))
+
+
+def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: torch.Tensor,
+                 v: torch.Tensor, gear: torch.Tensor, time_w: torch.Tensor, length: int,
+                 k: float, w_binary: float, trace: list[torch.Tensor] | None = None
+                 ) -> torch.Tensor:
+    """Mean over the batch of `length` closed-loop steps plus the terminal window's relaxed
+    cost, scaled as the window loss; `trace` collects the speed each step reaches."""
+    g_count = net.spec.num_gears
+    g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
+    tw = (time_w / TIME_UNIT_W)[:, None]
+    slack = SLACK_KMH * KMH
+    two_ds = 2.0 * model.step_m
+    total = w.terminal_ke * 0.5 * model.delta_m * v * v  # the start's kinetic energy
+    for t in range(length + 1):
+        p = point + t
+        x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
+        out = net.outputs(x)
+        hi, lo = r.hi[p], r.lo[p]
+        if t == length:  # the window after the last step, as the MPC would plan it
+            b = torch.softmax(k * out[..., :g_count], dim=-1)
+            ends = lo - slack + (hi - lo + slack) * torch.sigmoid(out[..., g_count])
+            vv = torch.cat([v[:, None], ends], dim=1)
+            n = r.steps[p]
+            mask = (torch.arange(hi.shape[1])[None] < n[:, None]).to(torch.float32)
+            v_last = vv.gather(1, n[:, None])[:, 0]
+            tail = window_cost(model, w, b, vv, r.grade[p], lo, mask, time_w, g, v_last)
+            return (total / w.scale_j + tail + w_binary * binary_penalty(b)).mean()
+        first = out[:, 0]
+        b = torch.softmax(k * first[:, :g_count], dim=-1)
+        v1 = lo[:, 0] - slack + (hi[:, 0] - lo[:, 0] + slack) * torch.sigmoid(first[:, g_count])
+        # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the
+        # band's top again (a limit beats comfort braking); clamped above 0 before the root,
+        # whose gradient at 0 is infinite (and 0 * inf is NaN)
+        v1 = torch.minimum(torch.maximum(v1, lo[:, 0]), hi[:, 0])
+        c_lo = torch.sqrt(torch.clamp(v * v - two_ds * model.decel_max, min=1e-6))
+        c_hi = torch.sqrt(v * v + two_ds * model.accel_max)
+        v1 = torch.minimum(torch.minimum(torch.maximum(v1, c_lo), c_hi), hi[:, 0])
+        if trace is not None:
+            trace.append(v1.detach())
+        energy, pen, dt, a = model.costs(v, v1, r.grade[p, 0])
+        step = ((b * (energy + pen)).sum(-1) + time_w * dt
+                + w.band_j_per_mps * torch.relu(lo[:, 0] - v1)
+                + COMFORT_J_PER_MPS2 * (torch.relu(a - model.accel_max)
+                                        + torch.relu(-model.decel_max - a))
+                + w.shift_j * (1.0 - (b * g).sum(-1)))
+        total = total + step + w.scale_j * w_binary * (b * (1.0 - b)).sum(-1)
+        hard = torch.nn.functional.one_hot(b.argmax(-1), g_count).to(b.dtype)
+        g = hard + b - b.detach()
+        v = v1
+    raise AssertionError("unreachable")

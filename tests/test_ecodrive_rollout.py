@@ -1,0 +1,102 @@
+"""The eco-drive network's closed-loop sequence training (ecogear.ecodrive.rollout): a
+rollout of no steps is the window loss, and a rollout drives the speeds the closed loop
+drives (the same shield), with finite gradients."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from ecogear.config import load_config
+from ecogear.cycles import KMH
+from ecogear.ecodrive import rollout
+from ecogear.ecodrive.loss import StepModel, Weights
+from ecogear.ecodrive.mission import mission_from_route
+from ecogear.ecodrive.net import EcoNetController
+from ecogear.ecodrive.physics import DistanceModel
+from ecogear.ecodrive.setup import EcoSetup
+from ecogear.ecodrive.sim import simulate
+from ecogear.ecodrive.train import _Batch, _loss, spec_for
+from ecogear.ecodrive.windows import make_windows
+from ecogear.nn.model import GearNet
+from ecogear.route import Route
+from ecogear.solvers.ecomap import EcoMapParams, EcoMapTable
+from ecogear.vehicle import Vehicle
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = load_config(preset="truck4")
+    cfg = dataclasses.replace(cfg, problem=dataclasses.replace(cfg.problem, kind="ecodrive"))
+    veh = Vehicle(cfg)
+    s = EcoSetup(cfg, veh, DistanceModel(veh, cfg.ecodrive.step_m),
+                 EcoMapParams(4.0, 0.0, 1), EcoMapTable(veh))
+    # rolling hills and a lower limit ahead: the controller has authority everywhere
+    d = np.arange(0.0, 8001.0, 250.0)
+    grade = 0.03 * np.sin(d / 900.0)
+    limit = np.where((d > 5000) & (d < 6000), 70.0, 90.0) * KMH
+    route = Route("hills", d, limit, grade, np.zeros(len(d)), flying=True)
+    mission = mission_from_route(route, cfg, veh.top_speed_mps)
+    torch.manual_seed(3)
+    net = GearNet(spec_for(cfg, veh.num_gears))
+    # a network whose speed output moves with its inputs (random weights are near 0.5)
+    with torch.no_grad():
+        net.mlp[-1].weight.mul_(20.0)
+    return s, mission, net.eval()
+
+
+def _model(s):
+    e = s.cfg.ecodrive
+    return StepModel.of(s.vehicle, e.step_m), Weights(
+        e.band_penalty_j_per_mps, s.cfg.problem.shift_cost_j, e.terminal_ke_weight, 1e4)
+
+
+def test_a_rollout_of_no_steps_is_the_window_loss(setup):
+    s, mission, net = setup
+    model, w = _model(s)
+    rng = np.random.default_rng(0)
+    pts = np.arange(0, 100, 7)
+    speeds = rng.uniform(20.0, 23.0, len(pts))
+    gears = rng.integers(0, s.vehicle.num_gears, len(pts))
+    ws = make_windows(s, [mission], [pts], rng, [(speeds, gears, 9.0e4)])
+    assert len(ws) == len(pts)
+    bt = _Batch(ws, s.vehicle.num_gears)
+    k, w_bin = torch.tensor(10.0), torch.tensor(0.2)
+    idx = torch.arange(len(pts))
+    with torch.no_grad():
+        window = _loss(net, model, w, bt, idx, k, w_bin, torch.tensor(1.0))
+        rd = rollout.roads(s, [mission])
+        roll = rollout.rollout_loss(net, model, w, rd, torch.from_numpy(pts),
+                                    torch.from_numpy(speeds.astype(np.float32)),
+                                    torch.from_numpy(gears), torch.full((len(pts),), 9.0e4),
+                                    0, 10.0, 0.2)
+    assert float(roll) == pytest.approx(float(window), rel=1e-5)
+
+
+def test_a_rollout_drives_what_the_closed_loop_drives(setup):
+    s, mission, net = setup
+    model, w = _model(s)
+    time_w = 9.0e4
+    r = simulate(mission, EcoNetController(net, time_w), s.cfg, s.model, s.driver())
+    assert r.engaged.all() and r.clipped > 0  # the shield's clipping is exercised
+    gears = np.concatenate([[r.gears[0]], r.gears[:-1]])  # the gear engaged at each point
+    rd = rollout.roads(s, [mission])
+    length = 40
+    point, v0, gear, tw = rollout.starts(rd, [mission], length,
+                                         [(r.speeds[:-1], gears, time_w)])
+    assert len(point) == mission.num_steps - length
+    chosen = torch.tensor([0, 25, 70])
+    trace: list[torch.Tensor] = []
+    loss = rollout.rollout_loss(net, model, w, rd, point[chosen], v0[chosen], gear[chosen],
+                                tw[chosen], length, 10.0, 0.2, trace)
+    driven = torch.stack(trace, dim=1).numpy()
+    for row, p in enumerate(point[chosen].numpy()):
+        want = r.speeds[p + 1: p + 1 + length]
+        assert np.abs(driven[row] - want).max() < 2e-3 * KMH, p
+    loss.backward()
+    grads = [p.grad for p in net.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert any(float(g.abs().max()) > 0 for g in grads)
