@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -118,7 +119,9 @@ def ray_head(tmp_path):
     """A Ray head of 2 CPUs on loopback, started as a user would (the venv's `ray`)."""
     ray = Path(sys.executable).with_name("ray")
     port = _free_port()
-    env = {**os.environ, **RAY_ENV}
+    # the cluster's token, for the head and the driver alike (a fresh machine has none in
+    # ~/.ray, and a test does not write one there)
+    env = {**os.environ, **RAY_ENV, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
     r = subprocess.run([str(ray), "start", "--head", f"--port={port}", "--num-cpus=2",
                         "--include-dashboard=false", "--disable-usage-stats"],
                        capture_output=True, text=True, env=env, timeout=180)
