@@ -21,7 +21,9 @@ from dataclasses import dataclass
 import torch
 
 from ..config import Config
+from ..cycles import KMH
 from ..vehicle import Vehicle
+from .features import SLACK_KMH
 
 # Penalties where the DP has no transition: per unit of traction torque beyond the envelope
 # (relative), per unit of motor speed beyond the limit (relative), per m/s^2 beyond comfort.
@@ -118,3 +120,24 @@ def window_cost(model: StepModel, w: Weights, b: torch.Tensor, v: torch.Tensor,
     total = ((step + w.shift_j * shift * shifts) * mask).sum(-1)
     total = total - w.terminal_ke * 0.5 * model.delta_m * v_end * v_end
     return total / w.scale_j
+
+
+def band_speed(y: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor) -> torch.Tensor:
+    """The end speed of raw outputs y (ecogear.ecodrive.features.end_speeds in torch)."""
+    slack = SLACK_KMH * KMH
+    return lo - slack + (hi - lo + slack) * torch.sigmoid(y)
+
+
+def plan_cost(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
+              grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, mask: torch.Tensor,
+              last: torch.Tensor, time_w: torch.Tensor, gear0: torch.Tensor,
+              k: torch.Tensor | float, shift: torch.Tensor | float = 1.0
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(window_cost, b) of the plan a network's outputs (B, K, G + 1) make from v0 (B,): the
+    gears b = softmax(k z), the end speeds in the band (ecogear.ecodrive.features); last (B,)
+    the steps with authority."""
+    g = gear0.shape[-1]
+    b = torch.softmax(k * out[..., :g], dim=-1)
+    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo)], dim=1)
+    v_last = v.gather(1, last[:, None])[:, 0]
+    return window_cost(model, w, b, v, grade, lo, mask, time_w, gear0, v_last, shift), b

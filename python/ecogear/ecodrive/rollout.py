@@ -24,8 +24,8 @@ from ..cycles import KMH
 from ..nn.loss import binary_penalty
 from ..nn.model import GearNet
 from .features import SLACK_KMH, TIME_UNIT_W
-from .loss import COMFORT_J_PER_MPS2, StepModel, Weights, window_cost
-from .mission import Mission, band, has_authority
+from .loss import StepModel, Weights, band_speed, plan_cost, window_cost
+from .mission import Mission, band
 from .setup import EcoSetup
 from .windows import authority
 
@@ -55,7 +55,7 @@ def roads(s: EcoSetup, missions: list[Mission]) -> Roads:
         offsets.append(n)
         n += m.num_steps
     grade, hi, lo, v_set = (np.concatenate([p[i] for p in parts]) for i in range(4))
-    engaged = np.array([has_authority(float(h), e) for h in hi[:, 0]])
+    engaged = hi[:, 0] >= np.float32(e.min_speed_kmh * KMH)  # mission.has_authority
     steps = authority(hi, e.min_speed_kmh * KMH)
     return Roads(*(torch.from_numpy(np.ascontiguousarray(a, np.float32))
                    for a in (grade, hi, lo)), torch.from_numpy(steps.astype(np.int64)),
@@ -98,26 +98,23 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     g_count = net.spec.num_gears
     g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
     tw = (time_w / TIME_UNIT_W)[:, None]
-    slack = SLACK_KMH * KMH
     two_ds = 2.0 * model.step_m
-    total = w.terminal_ke * 0.5 * model.delta_m * v * v  # the start's kinetic energy
+    # the start's kinetic energy (the window loss adds it too: a constant)
+    total = w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
+    ones, zero = torch.ones(len(v), 1), torch.zeros(len(v))
     for t in range(length + 1):
         p = point + t
         x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
         out = net.outputs(x)
         hi, lo = r.hi[p], r.lo[p]
         if t == length:  # the window after the last step, as the MPC would plan it
-            b = torch.softmax(k * out[..., :g_count], dim=-1)
-            ends = lo - slack + (hi - lo + slack) * torch.sigmoid(out[..., g_count])
-            vv = torch.cat([v[:, None], ends], dim=1)
             n = r.steps[p]
             mask = (torch.arange(hi.shape[1])[None] < n[:, None]).to(torch.float32)
-            v_last = vv.gather(1, n[:, None])[:, 0]
-            tail = window_cost(model, w, b, vv, r.grade[p], lo, mask, time_w, g, v_last)
-            return (total / w.scale_j + tail + w_binary * binary_penalty(b)).mean()
+            tail, b = plan_cost(model, w, out, v, r.grade[p], hi, lo, mask, n, time_w, g, k)
+            return (total + tail + w_binary * binary_penalty(b)).mean()
         first = out[:, 0]
         b = torch.softmax(k * first[:, :g_count], dim=-1)
-        v1 = lo[:, 0] - slack + (hi[:, 0] - lo[:, 0] + slack) * torch.sigmoid(first[:, g_count])
+        v1 = band_speed(first[:, g_count], hi[:, 0], lo[:, 0])
         # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the
         # band's top again (a limit beats comfort braking); clamped above 0 before the root,
         # whose gradient at 0 is infinite (and 0 * inf is NaN)
@@ -127,13 +124,11 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
         v1 = torch.minimum(torch.minimum(torch.maximum(v1, c_lo), c_hi), hi[:, 0])
         if trace is not None:
             trace.append(v1.detach())
-        energy, pen, dt, a = model.costs(v, v1, r.grade[p, 0])
-        step = ((b * (energy + pen)).sum(-1) + time_w * dt
-                + w.band_j_per_mps * torch.relu(lo[:, 0] - v1)
-                + COMFORT_J_PER_MPS2 * (torch.relu(a - model.accel_max)
-                                        + torch.relu(-model.decel_max - a))
-                + w.shift_j * (1.0 - (b * g).sum(-1)))
-        total = total + step + w.scale_j * w_binary * (b * (1.0 - b)).sum(-1)
+        # the step as a one-step window ending nowhere (no terminal value): energy in the
+        # relaxed gear, λ Δt, the band's and comfort's penalties, the shift from g
+        step = window_cost(model, w, b[:, None], torch.stack([v, v1], dim=1), r.grade[p, :1],
+                           lo[:, :1], ones, time_w, g, zero)
+        total = total + step + w_binary * binary_penalty(b[:, None])
         hard = torch.nn.functional.one_hot(b.argmax(-1), g_count).to(b.dtype)
         g = hard + b - b.detach()
         v = v1

@@ -15,6 +15,7 @@ import copy
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,14 +23,13 @@ import numpy as np
 import torch
 
 from ..config import Config
-from ..cycles import KMH
 from ..nn.loss import binary_penalty
 from ..nn.model import GearNet
 from ..nn.spec import NetSpec
 from . import rollout as rollouts
 from .controllers import DPController
-from .features import SLACK_KMH, segments
-from .loss import StepModel, Weights, window_cost
+from .features import segments
+from .loss import StepModel, Weights, plan_cost
 from .mission import Mission, mission_from_route
 from .net import EcoNetController
 from .setup import EcoSetup
@@ -75,19 +75,38 @@ def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, idx: torch.Ten
           k: torch.Tensor, w_binary: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     """The mean relaxed cost of a batch (k, w_binary and the shift cost's factor: 0-d
     tensors, so that annealing them does not recompile the compiled loss)."""
-    out = net.outputs(bt.x[idx])
-    g = net.spec.num_gears
-    b = torch.softmax(k * out[..., :g], dim=-1)
-    hi, lo = bt.hi[idx], bt.lo[idx]
-    slack = SLACK_KMH * KMH
-    v_end = lo - slack + (hi - lo + slack) * torch.sigmoid(out[..., g])
-    v = torch.cat([bt.v0[idx, None], v_end], dim=1)
-    v_last = v.gather(1, bt.last[idx, None])[:, 0]
-    cost = window_cost(model, w, b, v, bt.grade[idx], lo, bt.mask[idx], bt.time_w[idx],
-                       bt.gear0[idx], v_last, shift)
+    cost, b = plan_cost(model, w, net.outputs(bt.x[idx]), bt.v0[idx], bt.grade[idx],
+                        bt.hi[idx], bt.lo[idx], bt.mask[idx], bt.last[idx], bt.time_w[idx],
+                        bt.gear0[idx], k, shift)
     # the kinetic energy the window starts with is a constant: taken out for readable losses
     ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0[idx] ** 2 / w.scale_j
     return (cost + ke0 + w_binary * binary_penalty(b)).mean()
+
+
+def _epoch(opt: torch.optim.Optimizer, n: int, batch: int, gen: torch.Generator,
+           loss_of: Callable[[torch.Tensor], torch.Tensor]) -> tuple[float, int]:
+    """One pass over n samples in a random order, whole batches only (the remainder comes
+    round in another epoch's order): (summed loss, samples)."""
+    perm = torch.randperm(n, generator=gen)
+    total, count = 0.0, 0
+    for i in range(0, n - batch + 1, batch):
+        idx = perm[i: i + batch]
+        loss = loss_of(idx)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total += float(loss.detach()) * len(idx)
+        count += len(idx)
+    return total, count
+
+
+def _kept(best: dict[str, Any], score: float, epoch: int, phase: str,
+          net: GearNet) -> dict[str, Any]:
+    """The better of the kept snapshot and the network now, by closed-loop score."""
+    if score < best["score"]:
+        return {"score": score, "epoch": epoch, "phase": phase,
+                "net": copy.deepcopy(net.state_dict())}
+    return best
 
 
 def _ramp(epoch: int, length: float, start: float) -> float:
@@ -151,17 +170,11 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
         for _ in range(per_round):
             if epoch >= e.rollout_epochs:
                 break
-            perm = torch.randperm(len(point), generator=gen)
-            for i in range(0, len(point) - e.batch_size + 1, e.batch_size):
-                idx = perm[i: i + e.batch_size]
-                loss = rollouts.rollout_loss(net, model, w, rd, point[idx], v0[idx],
-                                             gear[idx], time_w[idx], length,
-                                             net.spec.softargmax_k, tc.w_binary)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) * len(idx)
-                count += len(idx)
+            t, c = _epoch(opt, len(point), e.batch_size, gen,
+                          lambda idx, p=point, v=v0, g=gear, tw=time_w: rollouts.rollout_loss(
+                              net, model, w, rd, p[idx], v[idx], g[idx], tw[idx], length,
+                              net.spec.softargmax_k, tc.w_binary))
+            total, count = total + t, count + c
             epoch += 1
         gaps = scorer.gaps(net)
         score = float(np.mean(gaps))
@@ -171,9 +184,7 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
             print(f"rollout round {rnd + 1}/{e.rounds}: epoch {epoch}, {len(point)} starts, "
                   f"loss {total / max(count, 1):.4f}, closed-loop gap {score:+.3f} % "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        if score < best["score"]:
-            best = {"score": score, "epoch": epoch, "phase": "rollout",
-                    "net": copy.deepcopy(net.state_dict())}
+        best = _kept(best, score, epoch, "rollout", net)
     return best
 
 
@@ -234,18 +245,11 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                 for group in opt.param_groups:  # cosine decay to a hundredth
                     group["lr"] = tc.learning_rate * (0.01 + 0.99 * 0.5 * (
                         1.0 + math.cos(math.pi * epoch / epochs)))
-                perm = torch.randperm(len(bt), generator=gen)
-                total, count = 0.0, 0
-                # whole batches only (the remainder comes round in another epoch's order)
-                for i in range(0, len(bt) - e.batch_size + 1, e.batch_size):
-                    idx = perm[i: i + e.batch_size]
-                    loss = loss_fn(net, model, w, bt, idx, torch.tensor(k),
-                                   torch.tensor(w_bin), torch.tensor(shift))
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    total += float(loss.detach()) * len(idx)
-                    count += len(idx)
+                kt, wbt, sht = torch.tensor(k), torch.tensor(w_bin), torch.tensor(shift)
+                total, count = _epoch(
+                    opt, len(bt), e.batch_size, gen,
+                    lambda idx, bt=bt, kt=kt, wbt=wbt, sht=sht: loss_fn(
+                        net, model, w, bt, idx, kt, wbt, sht))
                 history.append(total / max(count, 1))
                 epoch += 1
             gaps = scorer.gaps(net)
@@ -255,9 +259,7 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                 print(f"round {rnd + 1}/{rounds}: epoch {epoch}, {len(bt)} windows, loss "
                       f"{history[-1]:.4f}, closed-loop gap {score:+.3f} % "
                       f"({time.perf_counter() - t0:.0f} s)", flush=True)
-            if score < best["score"]:
-                best = {"score": score, "epoch": epoch, "phase": "window",
-                        "net": copy.deepcopy(net.state_dict())}
+            best = _kept(best, score, epoch, "window", net)
         net.load_state_dict(best["net"])
         sequences: list[dict[str, Any]] = []
         if e.rollout_epochs:
