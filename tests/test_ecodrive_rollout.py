@@ -42,9 +42,11 @@ def setup():
     mission = mission_from_route(route, cfg, veh.top_speed_mps)
     torch.manual_seed(3)
     net = GearNet(spec_for(cfg, veh.num_gears))
-    # a network whose speed output moves with its inputs (random weights are near 0.5)
+    # a network whose speed output moves with its inputs (random weights are near 0.5), and
+    # which now and then asks for the lowest gear, too fast for it (the shield regears)
     with torch.no_grad():
         net.mlp[-1].weight.mul_(20.0)
+        net.mlp[-1].bias[0] += 5.0
     return s, mission, net.eval()
 
 
@@ -81,7 +83,8 @@ def test_a_rollout_drives_what_the_closed_loop_drives(setup):
     model, w = _model(s)
     time_w = 9.0e4
     r = simulate(mission, EcoNetController(net, time_w), s.cfg, s.model, s.driver())
-    assert r.engaged.all() and r.clipped > 0  # the shield's clipping is exercised
+    # the shield's clipping and regearing are exercised
+    assert r.engaged.all() and r.clipped > 0 and r.regeared > 0
     gears = np.concatenate([[r.gears[0]], r.gears[:-1]])  # the gear engaged at each point
     rd = rollout.roads(s, [mission])
     length = 40
@@ -92,10 +95,11 @@ def test_a_rollout_drives_what_the_closed_loop_drives(setup):
     trace: list[torch.Tensor] = []
     loss = rollout.rollout_loss(net, model, w, rd, point[chosen], v0[chosen], gear[chosen],
                                 tw[chosen], length, 10.0, 0.2, trace)
-    driven = torch.stack(trace, dim=1).numpy()
+    driven = torch.stack(trace, dim=1).numpy()  # (starts, steps, (speed, gear))
     for row, p in enumerate(point[chosen].numpy()):
         want = r.speeds[p + 1: p + 1 + length]
-        assert np.abs(driven[row] - want).max() < 2e-3 * KMH, p
+        assert np.abs(driven[row, :, 0] - want).max() < 2e-3 * KMH, p
+        assert (driven[row, :, 1] == r.gears[p: p + length]).all(), p
     loss.backward()
     grads = [p.grad for p in net.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)

@@ -157,10 +157,13 @@ class EcoDriveConfig:
     rounds: int = _pos(default=4)
     # Then closed-loop sequence training (ecogear.ecodrive.rollout): this many epochs of
     # rollouts of rollout_steps consecutive decisions from the network's own closed-loop
-    # states, in `rounds` rounds (0: none).
+    # states, in `rounds` rounds (0: none), rollout_batch of them a step. 1024 at 2e-3 is
+    # 2.3x faster than 256 at 1e-3 and scored alike (seed 0: 0.62 against 0.57 % for truck4,
+    # 2.20 against 2.14 % for truck12; docs/ecodrive.md).
     rollout_epochs: int = _nonneg(default=60)
     rollout_steps: int = _pos(default=20)
-    rollout_learning_rate: float = _pos(default=1e-3)
+    rollout_batch: int = _pos(default=1024)
+    rollout_learning_rate: float = _pos(default=2e-3)
     # torch.compile the relaxed cost (4x faster per batch after a minute of compiling)
     compile_loss: bool = True
     # The routes the network trains on (besides its synthetic hills) and is evaluated on
@@ -393,10 +396,6 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "problem": {"shift_cost_j": 15_000.0},
         "driver": {"speed_limit_kmh": 105.0},
         "training": {**_TRUCK_TRAINING, "epochs": 50},  # 12x the windows of one gear
-        # the eco-drive rollouts made its closed loop worse (seed 0: 4.25 % to 7.6 % at a
-        # rollout learning rate of 1e-3 and of 3e-4; docs/ecodrive.md): off until that is
-        # understood
-        "ecodrive": {"rollout_epochs": 0},
         "codegen": {"windows": _TRUCK_TRAINING["cycles"]},
     },
 }

@@ -3,15 +3,21 @@ ecogear.nn.rollout): the network drives L consecutive steps of a training road f
 its own closed loop reached, each decision fed the horizon at its point, the speed its
 previous decision reached and the gear it chose, and is charged what the truck pays for each
 step (the chosen speed clipped to the band and the comfort limits as the shield clips it,
-its energy in the relaxed gear, λ Δt, the shift cost and the envelope's penalty), plus the
+its energy in the chosen gear, λ Δt, the shift cost and the envelope's penalty), plus the
 relaxed plan of the window after the last step as the terminal cost.
 
 The window loss trusts the whole plan it scores, but in closed loop only the first step of
 each plan is driven and the plan is made again from the next point: a network whose plans
 are each nearly optimal can still wander by a few km/h around the speed the DP holds (on
 truck4's flat `regional`, ±3 km/h over 500 m). Rollouts charge that wandering directly.
-The gear fed forward is the argmax's one-hot with the soft-argmax's gradient
-(straight-through), as the controller sees a hard gear."""
+
+The steps' gears are the shield's (the argmax, or the best-scoring gear that can drive the
+step), as the controller drives them, and carry no gradient:
+the rollouts train the speed, and the gears learn only through the terminal plan. Charging
+the steps in the relaxed gears (with the argmax's one-hot fed forward, straight-through)
+made truck12's closed loop worse (mean validation gap 4.25 -> 7.6 %, where frozen gears
+bring it to 2.1 %; truck4 alike either way): over 12 gears the relaxed gear's energy is not
+the driven gear's, and its gradient moves the argmax where the cost does not say."""
 
 from __future__ import annotations
 
@@ -94,7 +100,7 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
                  k: float, w_binary: float, trace: list[torch.Tensor] | None = None
                  ) -> torch.Tensor:
     """Mean over the batch of `length` closed-loop steps plus the terminal window's relaxed
-    cost, scaled as the window loss; `trace` collects the speed each step reaches."""
+    cost, scaled as the window loss; `trace` collects each step's (speed reached, gear)."""
     g_count = net.spec.num_gears
     g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
     tw = (time_w / TIME_UNIT_W)[:, None]
@@ -113,7 +119,6 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
             tail, b = plan_cost(model, w, out, v, r.grade[p], hi, lo, mask, n, time_w, g, k)
             return (total + tail + w_binary * binary_penalty(b)).mean()
         first = out[:, 0]
-        b = torch.softmax(k * first[:, :g_count], dim=-1)
         v1 = band_speed(first[:, g_count], hi[:, 0], lo[:, 0])
         # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the
         # band's top again (a limit beats comfort braking); clamped above 0 before the root,
@@ -122,14 +127,20 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
         c_lo = torch.sqrt(torch.clamp(v * v - two_ds * model.decel_max, min=1e-6))
         c_hi = torch.sqrt(v * v + two_ds * model.accel_max)
         v1 = torch.minimum(torch.minimum(torch.maximum(v1, c_lo), c_hi), hi[:, 0])
+        # the shield's gear: the asked one if it can drive the step, else the best-scoring
+        # one that can (if none can, the asked one, and the envelope's penalty moves the
+        # speed)
+        logits = first[:, :g_count].detach()
+        _, pen, _, _ = model.costs(v.detach(), v1.detach(), r.grade[p, 0])
+        can = pen <= 0.0
+        can = can | ~can.any(-1, keepdim=True)
+        gear = torch.where(can, logits, -torch.inf).argmax(-1)
         if trace is not None:
-            trace.append(v1.detach())
+            trace.append(torch.stack([v1.detach(), gear.to(v1.dtype)], dim=1))
+        hard = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
         # the step as a one-step window ending nowhere (no terminal value): energy in the
-        # relaxed gear, λ Δt, the band's and comfort's penalties, the shift from g
-        step = window_cost(model, w, b[:, None], torch.stack([v, v1], dim=1), r.grade[p, :1],
-                           lo[:, :1], ones, time_w, g, zero)
-        total = total + step + w_binary * binary_penalty(b[:, None])
-        hard = torch.nn.functional.one_hot(b.argmax(-1), g_count).to(b.dtype)
-        g = hard + b - b.detach()
-        v = v1
+        # driven gear, λ Δt, the band's and comfort's penalties, the shift from g
+        total = total + window_cost(model, w, hard[:, None], torch.stack([v, v1], dim=1),
+                                    r.grade[p, :1], lo[:, :1], ones, time_w, g, zero)
+        g, v = hard, v1
     raise AssertionError("unreachable")
