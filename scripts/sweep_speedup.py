@@ -8,11 +8,13 @@ prints the two wall times and their ratio, and splices them into docs/sweeps.md.
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from pathlib import Path
 
@@ -46,13 +48,17 @@ def main() -> int:
         serial_units = _unit_seconds(Path(tmp) / "serial")
         parallel = _run(sweep, Path(tmp) / "parallel", [])
         parallel_units = _unit_seconds(Path(tmp) / "parallel")
+    from ecogear.bench.run import _cpu
+
     cores = os.cpu_count()
-    text = (f"`{sweep}` on this machine ({cores} cores), measured in one run of "
-            f"`scripts/sweep_speedup.py`: {serial:.0f} s with `--num-cpus 1` (the units one "
-            f"after another), {parallel:.0f} s on every core: **{parallel / serial:.2f}x** the "
-            f"serial time (each run includes starting its local Ray). The units themselves "
-            f"took {serial_units:.0f} s in all one after another and {parallel_units:.0f} s "
-            f"two at a time: what two at once cost each other on this machine's cores.")
+    text = textwrap.fill(
+        f"`{sweep}` on this machine ({cores} cores, {_cpu()}), "
+        f"{datetime.date.today()}, measured in one run of `scripts/sweep_speedup.py`: "
+        f"{serial:.0f} s with `--num-cpus 1` (the units one after another), {parallel:.0f} s "
+        f"on every core: **{parallel / serial:.2f}x** the serial time (each run includes "
+        f"starting its local Ray). The units' own times add up to {serial_units:.0f} s one "
+        f"after another and {parallel_units:.0f} s two at a time (what running two at once "
+        f"costs each, or not, on these cores).", 92)
     print(text)
     if args.docs:
         from ecogear.report import splice_docs
