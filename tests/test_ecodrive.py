@@ -164,6 +164,36 @@ def test_the_dp_finds_the_brute_force_optimum():
     assert plan.objective == pytest.approx(best, rel=1e-6)  # the tables are float32
 
 
+@pytest.mark.parametrize("preset", ["truck12", "paper"])
+def test_reach_is_the_highest_drivable_end_speed(preset):
+    """The closed-form reach against the step model's own feasibility test on a grid of
+    speeds (past the motor's limit), grades (past the motor's climb) and every gear: the
+    speed returned is drivable, one a hair above it is not (unless comfort caps it), and
+    -inf exactly where not even the slowest comfortable end speed is drivable."""
+    cfg = load_config(preset=preset)
+    veh = Vehicle(cfg)
+    m = DistanceModel(veh, cfg.ecodrive.step_m)
+    kinds = {"hi": 0, "root": 0, "none": 0}
+    for v0 in np.linspace(0.0, veh.top_speed_mps * 1.05, 23):
+        for grade in np.linspace(-0.12, 0.12, 13):
+            lo, hi = (float(x) for x in m.comfort_range(v0))
+            feasible = m.steps(v0, np.linspace(lo, hi, 2), grade).feasible
+            for g in range(veh.num_gears):
+                r = m.reach(float(v0), float(grade), g)
+                if not math.isfinite(r):
+                    assert not feasible[0, g]
+                    kinds["none"] += 1
+                    continue
+                assert m.steps(v0, r, grade).feasible[g], (v0, grade, g, r)
+                if r == hi:
+                    kinds["hi"] += 1
+                elif r > lo:
+                    above = r + 1e-6 * max(r, 1.0)
+                    assert not m.steps(v0, above, grade).feasible[g], (v0, grade, g, r)
+                    kinds["root"] += 1
+    assert min(kinds.values()) > 0, kinds  # the grid reaches every branch
+
+
 def test_the_shield_makes_a_decision_drivable(truck4):
     m = truck4.model
     # beyond the band and comfort (on a descent, where the motor can give it): clipped

@@ -6,6 +6,7 @@ config's routes along cruise control's trajectory, the decisions from the Python
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,7 +19,7 @@ from ..cycles import KMH, MAX_GRADE
 from ..ecodrive.decide import decision
 from ..ecodrive.features import SLACK_KMH, TIME_UNIT_W, end_speeds, inputs
 from ..ecodrive.mission import band
-from ..ecodrive.physics import BISECTIONS
+from ..ecodrive.physics import NEWTON_STEPS, ReachTerms
 from ..ecodrive.setup import EcoSetup
 from ..ecodrive.sim import TOL_MPS, simulate
 from ..motor import SPEED_FLOOR_RAD_S
@@ -188,6 +189,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     layout = manifest["input"]["layout"]
     v, mot = cfg.vehicle, cfg.motor
     time_w = float(problem["time_weight_w"])
+    reach = ReachTerms.of(vehicle, e.step_m)
     ctx = {
         "controller": "ecodrive", "version": __version__, "command": command,
         "weights_hash": manifest["weights_sha256"], "config_hash": manifest["config_sha256"],
@@ -205,7 +207,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "slack_mps": lit(SLACK_KMH * KMH), "time_unit_inv": lit(1.0 / TIME_UNIT_W),
         "accel": format(cfg.driver.accel_mps2, "g"), "decel": format(cfg.driver.decel_mps2, "g"),
         "clip_tol": dlit(TOL_MPS), "tol_margin": format(TOL_MARGIN, "g"),
-        "tol_speed": format(TOL_SPEED, "g"), "bisections": BISECTIONS,
+        "tol_speed": format(TOL_SPEED, "g"), "newton_steps": NEWTON_STEPS,
         "steep": lit(np.nextafter(np.float32(MAX_GRADE), np.float32(1))),
         # the shield's step model (ecogear.ecodrive.physics), the constants as Python's
         "two_ds": dlit(2.0 * e.step_m), "accel_max": dlit(cfg.driver.accel_mps2),
@@ -216,6 +218,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "w_max": dlit(vehicle.motor.max_speed), "t_peak": dlit(mot.peak_torque_nm),
         "p_peak": dlit(mot.peak_power_w), "speed_floor": dlit(SPEED_FLOOR_RAD_S),
         "standstill": dlit(STANDSTILL_MPS), "limit_tol": dlit(LIMIT_TOL),
+        "reach": {f.name: dlit(getattr(reach, f.name)) for f in dataclasses.fields(reach)},
         "ratios_real": ", ".join(f"ER({dlit(r)})" for r in vehicle.ratios),
         "set_speed_lit": lit(e.set_speed_kmh * KMH), "time_weight_lit": lit(time_w),
         # the FMU's start values (float32's, as the routine reads them)

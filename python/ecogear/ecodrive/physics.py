@@ -23,7 +23,7 @@ from ..config import Config
 from ..motor import SPEED_FLOOR_RAD_S
 from ..vehicle import LIMIT_TOL, STANDSTILL_MPS, Vehicle
 
-BISECTIONS = 24  # a gear's reach to 2^-24 of the comfort range (under 0.2 mm/s)
+NEWTON_STEPS = 6  # the power limit's root to rounding from the plateau's (a test holds it)
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,34 @@ class StepCosts:
     accel_mps2: np.ndarray  # (no gear axis)
     torque_nm: np.ndarray
     speed_rad_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class ReachTerms:
+    """DistanceModel.reach's constants: the force's terms in v1, and the envelope's limits
+    as speeds times ratio (w r = v k)."""
+
+    alpha: float  # δm / (2 Δs) + A / 4
+    half_dm_ds: float  # δm / (2 Δs)
+    quarter_aero: float  # A / 4
+    mg: float
+    roll: float
+    plateau_force_per_k: float  # T_c η / r: the plateau's wheel force per unit of ratio
+    power_eta: float  # P η: the power limit's F v̄
+    corner_w_r: float  # the plateau's end, motor speed times wheel radius
+    w_limit_r: float  # the speed limit (no tolerance), motor speed times wheel radius
+
+    @classmethod
+    def of(cls, vehicle: Vehicle, step_m: float) -> ReachTerms:
+        v, mot = vehicle.cfg.vehicle, vehicle.motor
+        half_dm_ds = v.rotating_mass_factor * v.mass_kg / (2.0 * step_m)
+        plateau = min(mot.peak_torque, mot.peak_power / SPEED_FLOOR_RAD_S)
+        corner = max(mot.peak_power / mot.peak_torque, SPEED_FLOOR_RAD_S)
+        r, eta = v.wheel_radius_m, v.transmission_efficiency
+        return cls(half_dm_ds + 0.25 * v.aero_coeff_kg_per_m, half_dm_ds,
+                   0.25 * v.aero_coeff_kg_per_m, v.mass_kg * v.gravity_mps2,
+                   v.rolling_resistance, plateau * eta / r, mot.peak_power * eta,
+                   corner * r, mot.max_speed * r)
 
 
 class DistanceModel:
@@ -54,6 +82,7 @@ class DistanceModel:
         # _one's per-gear constants
         self._trac = vehicle.ratios * v.transmission_efficiency
         self._w_limit = vehicle.motor.max_speed * (1 + LIMIT_TOL)
+        self.reach_terms = ReachTerms.of(vehicle, self.step_m)
 
     def accel(self, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
         v0, v1 = np.asarray(v0, dtype=float), np.asarray(v1, dtype=float)
@@ -139,21 +168,45 @@ class DistanceModel:
 
     def reach(self, v0: float, grade: float, gear: int) -> float:
         """The highest end speed `gear` can drive from v0 within the comfort limits (-inf if
-        not even the slowest end speed comfort allows). Traction needs grow with v1 and the
-        envelope shrinks, so the feasible end speeds are an interval from below: bisection,
-        BISECTIONS halvings of the comfort range."""
+        not even the slowest end speed comfort allows), in closed form, so that the shield's
+        worst path costs about as much as its usual one (a bisection took 2 x 26 step
+        evaluations, the generated C's worst case).
+
+        The force F(v1) is a quadratic rising in v1 and the envelope falls with it, so the
+        drivable end speeds are those below one boundary: the root of F(v1) = T_c k η / r
+        while the motor is on its torque plateau, else (beyond the corner speed) of
+        F(v1) v̄ = P η, the gear-free power limit, by NEWTON_STEPS of Newton's method from
+        the plateau's root (h is convex and rising there, so the steps fall monotonically
+        onto the root); then the motor's speed limit. The boundary is the envelope's own
+        (without LIMIT_TOL), so the speed returned passes the feasibility test."""
         lo, hi = (float(x) for x in self.comfort_range(v0))
-        if self.steps(v0, hi, grade).feasible[gear]:
+        c = self.reach_terms
+        k = float(self.vehicle.ratios[gear])
+        if v0 * k / self.vehicle.cfg.vehicle.wheel_radius_m > self._w_limit:
+            return -math.inf  # the motor over its speed limit already (steps' own test)
+        root = math.sqrt(1.0 + grade * grade)
+        # F(v) = alpha v² + beta v + gamma0 (the quadratic's terms in v1)
+        gamma0 = (c.quarter_aero - c.half_dm_ds) * v0 * v0 + c.mg * (grade / root
+                                                                    + c.roll * (1.0 / root))
+        beta = 2.0 * c.quarter_aero * v0
+        gamma = gamma0 - c.plateau_force_per_k * k
+        disc = beta * beta - 4.0 * c.alpha * gamma
+        v = -math.inf
+        if disc >= 0.0:
+            den = beta + math.sqrt(disc)
+            v = -2.0 * gamma / den if den > 0.0 else 0.0
+            if 0.5 * (v0 + v) * k > c.corner_w_r:  # beyond the plateau: the power limit
+                for _ in range(NEWTON_STEPS):
+                    f = (c.alpha * v + beta) * v + gamma0
+                    vm = 0.5 * (v0 + v)
+                    v -= (f * vm - c.power_eta) / ((2.0 * c.alpha * v + beta) * vm + 0.5 * f)
+        v = min(v, c.w_limit_r / k)
+        if v >= hi:
             return hi
-        if not self.steps(v0, lo, grade).feasible[gear]:
-            return -np.inf
-        for _ in range(BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            if self.steps(v0, mid, grade).feasible[gear]:
-                lo = mid
-            else:
-                hi = mid
-        return lo
+        if v >= lo:
+            return v
+        # below comfort braking only the standstill's zero force can still drive it
+        return lo if self.steps(v0, lo, grade).feasible[gear] else -math.inf
 
     def max_effort(self, v0: float, v1: float, grade: float, prefer: int) -> tuple[int, float]:
         """Where the asked end speed v1 is beyond every gear: of the gear that pulls hardest
