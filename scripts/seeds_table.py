@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
+import os
 import statistics
 from pathlib import Path
 
@@ -51,12 +53,16 @@ def main() -> int:
         meds = [statistics.median(g) for g in gaps.values()]
         summary.append(f"{NAMES[preset]}: median {min(meds):+.2f} to {max(meds):+.2f} %, worst "
                        f"seed {w:+.2f} % ({where}; target {target:g} %)")
-    table = "\n".join(rows) + "\n"
-    line = ("Over training seeds 0-4 (`ecogear-sweep examples/seeds/PRESET.toml`, "
-            "`scripts/seeds_table.py`), the network's gap to the exact MPC per cycle: "
-            + "; ".join(summary) + ".\n")
-    print(table + "\n" + line)
+    from ecogear.bench.run import _cpu
     from ecogear.report import splice_docs, splice_readme
+
+    # the seeds' spread depends on the CPU's float rounding (issue 27): say where it was run
+    where_run = f"{os.cpu_count()} cores, {_cpu()}, {datetime.date.today()}"
+    table = "\n".join(rows) + f"\n\nMeasured on {where_run}.\n"
+    line = ("Over training seeds 0-4 (`ecogear-sweep examples/seeds/PRESET.toml`, "
+            f"`scripts/seeds_table.py`; {where_run}), the network's gap to the exact MPC per "
+            "cycle: " + "; ".join(summary) + ".\n")
+    print(table + "\n" + line)
 
     if args.docs:
         splice_docs(Path(args.docs), table, "seeds")
