@@ -82,9 +82,11 @@ def error_from(path: Path, body: str, load) -> str:
 
 @pytest.fixture(scope="session")
 def trained_model(tmp_path_factory):
-    """A short real training run (60 epochs) written through the CLI, shared by the tests."""
+    """A short real training run (60 epochs, one restart: README's quick start) written
+    through the CLI, shared by the tests."""
     def make(out: Path) -> None:
-        r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--no-progress")
+        r = run_cli("ecogear-train", "--out", str(out), "--epochs", "60", "--restarts", "1",
+                    "--no-progress")
         assert r.returncode == 0, r.stderr
 
     return shared_dir(tmp_path_factory, "model", make)
@@ -147,13 +149,13 @@ def _need_cross_tools() -> None:
 
 
 def _train_with(tmp_path_factory, name: str, toml: str) -> Path:
-    """A short training (60 epochs) through the CLI with the config `toml`; the config is
-    kept beside the model folder as NAME.toml."""
+    """A short training (60 epochs, one restart) through the CLI with the config `toml`; the
+    config is kept beside the model folder as NAME.toml."""
     def make(out: Path) -> None:
         cfg = out.parent / f"{name}.toml"
         cfg.write_text(toml)
         r = run_cli("ecogear-train", "--config", str(cfg), "--out", str(out), "--epochs", "60",
-                    "--no-progress")
+                    "--restarts", "1", "--no-progress")
         assert r.returncode == 0, r.stderr
 
     return shared_dir(tmp_path_factory, f"{name}_model", make)

@@ -64,6 +64,7 @@ def test_file_overrides_preset(tmp_path):
         ("[vehicle]\ntransmission_efficiency = 1.2\n", "must be in (0, 1]"),
         ("[problem]\nhorizon = 8.5\n", "c.toml: problem.horizon: expected an integer"),
         ("[training]\nuse_grade = 1\n", "c.toml: training.use_grade: expected a boolean"),
+        ("[training]\nrestarts = 0\n", "c.toml: training.restarts: must be > 0"),
         ("[codegen]\nprefix = 'my-ctrl'\n", "codegen.prefix: 'my-ctrl' is not a C identifier"),
         # a C identifier, but not an AUTOSAR short name (no leading, double or trailing _)
         ("[codegen]\nprefix = '_ctl'\n", "codegen.prefix: '_ctl' is not a C identifier, A2L"),

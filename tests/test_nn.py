@@ -205,6 +205,29 @@ def test_eval_nn_controller_cli(trained, tmp_path):
 
 
 @pytest.mark.slow
+def test_restarts_keep_the_seed_that_drives_the_training_cycles_best(tmp_path):
+    """training.restarts trains from seed, seed + 1000, ... and keeps the lowest mean
+    closed-loop gap on the training cycles: the kept net is that seed's own training, bit
+    for bit, and the extra restarts' checkpoints are gone."""
+    cfg = _short_cfg(epochs=3, preset="paper", restarts=3, seed=7)
+    ck = tmp_path / "checkpoint.pt"
+    res = train(cfg, show_progress=False, checkpoint=ck)
+    runs = res.metrics["restarts"]
+    assert [r["seed"] for r in runs] == [7, 1007, 2007]
+    scores = [r["training_score_pct"] for r in runs]
+    assert len(set(scores)) == 3  # three draws, not one three times
+    kept = scores.index(min(scores))
+    assert res.metrics["seed"] == runs[kept]["seed"]
+    assert res.metrics["training_score_pct"] == min(scores)
+    alone = train(_short_cfg(epochs=3, preset="paper", seed=runs[kept]["seed"]),
+                  show_progress=False).net
+    for pa, pb in zip(res.net.state_dict().values(), alone.state_dict().values(), strict=True):
+        assert torch.equal(pa, pb)
+    assert ck.is_file()  # the first restart's is the caller's, as without restarts
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+
+
+@pytest.mark.slow
 def test_train_out_is_a_file(tmp_path):
     f = tmp_path / "f"
     f.write_text("x")

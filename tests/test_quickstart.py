@@ -42,7 +42,7 @@ def test_the_quick_start_runs(trained_model, host, arm, dp_builds, tmp_path):
                                     "ecogear-eval", "ecogear-bench", "ecogear-train",
                                     "ecogear-codegen", "ecogear-eval"]
     # what the fixtures ran (tests/conftest.py, tests/test_ecodrive_c.py)
-    assert cmds[0] == ["ecogear-train", "--out", "model/", "--epochs", "60"]
+    assert cmds[0] == ["ecogear-train", "--out", "model/", "--epochs", "60", "--restarts", "1"]
     assert cmds[1] == ["ecogear-codegen", "--model", "model/", "--target", "arm", "--out",
                        "gen_arm/", "--build"]
     assert cmds[5] == ["ecogear-train", "--preset", "truck4", "--config",

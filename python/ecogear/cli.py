@@ -113,6 +113,10 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                    help="artifact folder: model.pt, model.onnx, manifest.json")
     p.add_argument("--epochs", type=int,
                    help="override the problem's epochs (training.epochs; ecodrive.epochs)")
+    p.add_argument("--restarts", type=int,
+                   help="override training.restarts: train this many networks from "
+                        "different seeds and keep the one best in closed loop on the "
+                        "training cycles (the gear-only problem)")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUT/checkpoint.pt of an interrupted run")
     p.add_argument("--preview", choices=PREVIEW_MODELS,
@@ -136,6 +140,10 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             from .problems import with_epochs
 
             cfg = with_epochs(cfg, args.epochs)
+        if args.restarts is not None:
+            from .config import with_overrides
+
+            cfg = with_overrides(cfg, {"training": {"restarts": args.restarts}}, "--restarts")
         if args.preview is not None:
             if args.preview == "recorded" and not cfg.preview.recorded_dir:
                 raise EcogearError("--preview recorded: needs preview.recorded_dir in the "
@@ -157,8 +165,11 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         try:
             result = problem.train(cfg, not args.no_progress, checkpoint, args.resume)
         except TrainingInterrupted as e:
-            print(f"ecogear-train: interrupted; {e.epoch} of {cfg.training.epochs} epochs are "
-                  f"in {checkpoint}, continue with --resume", file=sys.stderr)
+            which = (f" of restart {e.restart + 1}/{cfg.training.restarts}"
+                     if cfg.training.restarts > 1 else "")
+            print(f"ecogear-train: interrupted; {e.epoch} of {cfg.training.epochs} epochs"
+                  f"{which} are in {e.path or checkpoint}, continue with --resume",
+                  file=sys.stderr)
             return 130
         finally:
             signal.signal(signal.SIGTERM, previous)

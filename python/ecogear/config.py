@@ -238,6 +238,11 @@ class TrainingConfig:
     # planner preview: train on this many error realisations of each cycle (none of them
     # the one evaluation uses); other previews are deterministic and use one.
     preview_realisations: int = _pos(default=3)
+    # Train this many networks, from seeds seed, seed + 1000, ..., and keep the one that
+    # drives the training cycles best in closed loop (its mean gap with its tuned shift
+    # margin): one draw can land 0.2 points worse on one cycle than another (issue 27).
+    # The gear-only trainer's, as epochs is: the eco-drive trainer has its own (ecodrive.*).
+    restarts: int = _pos(default=1)
     # Closed-loop sequence training after the window epochs (nn/rollout.py): this many
     # epochs of rollouts of rollout_steps consecutive decisions.
     rollout_epochs: int = _nonneg(default=0)
@@ -364,7 +369,10 @@ _TRUCK_TRAINING = {"cycles": ["arb-transient", "epa55", "epa65", "regional"],
 TRUCK_ROUTES = ("longhaul-hills", "longhaul-traffic")  # evaluated, never trained on
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "default": {},
+    # Three networks, the best kept (training.restarts): over seeds 0-4 the worst seed's gap
+    # to the exact MPC fell from 0.27 to 0.08 % (UDDS) on this machine, for 3x the training
+    # time (docs/training.md).
+    "default": {"training": {"restarts": 3}},
     # As in the paper: no shift cost, no dwell, trained on NEDC only.
     "paper": {
         "problem": {"shift_cost_j": 0.0, "min_dwell_s": 0.0},

@@ -92,11 +92,12 @@ def closed_loop_gap(net: GearNet, problem: CycleProblem, costs, dp_objective: fl
 
 
 class TrainingInterrupted(Exception):
-    """Ctrl-C or SIGTERM during training; `epoch` epochs are safe in the checkpoint."""
+    """Ctrl-C or SIGTERM during training; `epoch` epochs of restart `restart` (0-based) are
+    safe in that restart's checkpoint, `path`."""
 
-    def __init__(self, epoch: int) -> None:
+    def __init__(self, epoch: int, restart: int = 0, path: Path | None = None) -> None:
         super().__init__(epoch)
-        self.epoch = epoch
+        self.epoch, self.restart, self.path = epoch, restart, path
 
 
 def _save_checkpoint(path: Path, state: dict) -> None:
@@ -243,7 +244,8 @@ def _setup(cfg: Config) -> _Setup:
 
 
 def _metrics(cfg: Config, s: _Setup, history: list[float], best: dict, gap: float,
-             margin: float, by_margin: dict, seconds: float, start: int) -> dict:
+             margin: float, by_margin: dict, score: float, seconds: float,
+             start: int) -> dict:
     tc = cfg.training
     return {
         "epochs": s.window_epochs,
@@ -266,22 +268,76 @@ def _metrics(cfg: Config, s: _Setup, history: list[float], best: dict, gap: floa
         "shift_margin": margin,
         # each margin's mean closed-loop gap on training.cycles, percent
         "shift_margin_gap_pct": by_margin,
+        # the kept net's mean closed-loop gap on training.cycles with that margin (what
+        # training.restarts chooses by)
+        "training_score_pct": score,
         "seconds": seconds,
         "resumed_from_epoch": start,
     }
+
+
+# Restart r trains from seed training.seed + RESTART_SEED_STRIDE * r: restart 0 is the seed
+# itself, and a sweep's seeds 0, 1, 2, ... never share a restart's draw.
+RESTART_SEED_STRIDE = 1000
+
+
+def restart_checkpoint(checkpoint: Path | None, r: int) -> Path | None:
+    """Restart r's checkpoint: `checkpoint` itself for the first, checkpoint.rR.pt beside it
+    for the others (train() removes those when every restart is done)."""
+    if checkpoint is None or r == 0:
+        return checkpoint
+    return checkpoint.with_name(f"{checkpoint.stem}.r{r}{checkpoint.suffix}")
 
 
 def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = None,
           resume: bool = False) -> TrainResult:
     """Trains from scratch, or with `resume` from `checkpoint` (written atomically after every
     epoch when given). A resumed run ends with the same weights as an uninterrupted one: the
-    shuffling generator and the optimiser state are part of the checkpoint."""
+    shuffling generator and the optimiser state are part of the checkpoint.
+
+    With training.restarts > 1 it trains that many networks (restart r from seed
+    training.seed + 1000 r, each with its own checkpoint) and keeps the one with the lowest
+    mean closed-loop gap on the training cycles; the metrics list every restart's."""
     tc = cfg.training
     if cfg.problem.min_dwell_s > 0:
         raise EcogearError(f"problem.min_dwell_s = {cfg.problem.min_dwell_s:g}: the network and "
                            "the C generated from it do not honour a minimum dwell; set it to 0 "
                            "to train (dp, bonmin, the rules and ecogear-codegen --controller dp "
                            "honour it)")
+    results = []
+    for r in range(tc.restarts):
+        seeded = dataclasses.replace(
+            cfg, training=dataclasses.replace(tc, seed=tc.seed + RESTART_SEED_STRIDE * r))
+        ck = restart_checkpoint(checkpoint, r)
+        desc = "training" if tc.restarts == 1 else f"training {r + 1}/{tc.restarts}"
+        try:
+            results.append(_train_one(seeded, show_progress, ck, resume, desc))
+        except TrainingInterrupted as e:
+            raise TrainingInterrupted(e.epoch, r, ck) from None
+    kept = min(range(len(results)),
+               key=lambda r: (results[r].metrics["training_score_pct"], r))
+    metrics = {**results[kept].metrics,
+               "seed": tc.seed + RESTART_SEED_STRIDE * kept,
+               "seconds": sum(x.metrics["seconds"] for x in results),
+               # the epoch the interrupted restart went on from (0: nothing resumed)
+               "resumed_from_epoch": max(x.metrics["resumed_from_epoch"] for x in results),
+               "restarts": [{"seed": tc.seed + RESTART_SEED_STRIDE * r,
+                             "training_score_pct": x.metrics["training_score_pct"],
+                             "validation_gap_pct": x.metrics["validation_gap_pct"],
+                             "seconds": x.metrics["seconds"],
+                             "resumed_from_epoch": x.metrics["resumed_from_epoch"]}
+                            for r, x in enumerate(results)]}
+    for r in range(1, tc.restarts):
+        ck = restart_checkpoint(checkpoint, r)
+        if ck is not None:
+            ck.unlink(missing_ok=True)
+    return TrainResult(results[kept].net, metrics)
+
+
+def _train_one(cfg: Config, show_progress: bool, checkpoint: Path | None, resume: bool,
+               desc: str) -> TrainResult:
+    """One network from training.seed (train() without the restarts)."""
+    tc = cfg.training
     torch.manual_seed(tc.seed)
     np.random.seed(tc.seed)
     threads = torch.get_num_threads()
@@ -308,7 +364,7 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         scale = s.scales["cost_scale_j"]
         roll = (rollout_data(s.problems, tc.use_grade, tc.rollout_steps, scale,
                              s.scales["cost_cap_j"] / scale) if tc.rollout_epochs else None)
-        bar = tqdm(range(start, all_epochs), desc="training",
+        bar = tqdm(range(start, all_epochs), desc=desc,
                    disable=not show_progress or None, dynamic_ncols=True, initial=start,
                    total=all_epochs)
         saved = start
@@ -358,8 +414,10 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
         else:
             margin, by_margin = tc.shift_margin, {}
         gap = closed_loop_gap(net, s.val, s.costs, s.dp_obj, margin)
+        # what the restarts are chosen by: the kept net's mean gap on the training cycles
+        score = by_margin[format(margin, "g")] if by_margin else s.scorer.score(net, margin)
         return TrainResult(net, _metrics(cfg, s, history, best, gap, margin, by_margin,
-                                         before + time.perf_counter() - t0, start))
+                                         score, before + time.perf_counter() - t0, start))
     finally:
         torch.set_num_threads(threads)
         if flush:
