@@ -33,10 +33,13 @@ TOP = Vehicle(load_config()).top_speed_mps
 
 # ---------------------------------------------------------------- training: interrupt, resume
 
+# two restarts of 20 epochs: an interruption in the second resumes across the first
+TRAIN = ("--epochs", "20", "--restarts", "2", "--no-progress")
+
+
 def _train(out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(cli_argv("ecogear-train", "--out", str(out), "--epochs", "20",
-                                     "--no-progress", *extra), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cli_argv("ecogear-train", "--out", str(out), *TRAIN, *extra),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _checkpoint_epoch(path: Path) -> int:
@@ -56,29 +59,34 @@ def uninterrupted(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_interrupted_training_resumes_to_the_same_weights(sig, uninterrupted, tmp_path):
+@pytest.mark.parametrize("sig, restart", [(signal.SIGINT, 0), (signal.SIGTERM, 1)])
+def test_interrupted_training_resumes_to_the_same_weights(sig, restart, uninterrupted,
+                                                           tmp_path):
+    """Interrupted in the first restart or in the second (the first one's finished
+    checkpoint reused), resumed, it ends with the uninterrupted run's weights."""
     out = tmp_path / "m"
+    ck = out / ("checkpoint.pt" if restart == 0 else "checkpoint.r1.pt")
     p = _train(out)
     deadline = time.time() + 300
-    while _checkpoint_epoch(out / "checkpoint.pt") < 5:
+    while _checkpoint_epoch(ck) < 5:
         assert p.poll() is None and time.time() < deadline, "training ended before epoch 5"
         time.sleep(0.2)
     p.send_signal(sig)
     assert p.wait(timeout=120) == 130
     err = p.stderr.read().strip()
-    assert "interrupted;" in err and "checkpoint.pt, continue with --resume" in err, err
+    assert "interrupted; " in err and f"of restart {restart + 1}/2 are in {ck}, continue " \
+        "with --resume" in err, err
     assert "\n" not in err
     assert not (out / "manifest.json").exists()  # no half-finished model
-    done = _checkpoint_epoch(out / "checkpoint.pt")
+    done = _checkpoint_epoch(ck)
     assert 5 <= done < 20
-    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "20", "--no-progress",
-                "--resume")
+    r = run_cli("ecogear-train", "--out", str(out), *TRAIN, "--resume")
     assert r.returncode == 0, r.stderr
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["training"]["resumed_from_epoch"] == done
+    # the epochs taken from checkpoints: the first restart's 20 when the second was cut
+    assert manifest["training"]["resumed_from_epoch"] == done + 20 * restart
     assert manifest["weights_sha256"] == uninterrupted
-    assert not (out / "checkpoint.pt").exists()
+    assert sorted(f.name for f in out.iterdir() if "checkpoint" in f.name) == []
 
 
 @pytest.mark.slow

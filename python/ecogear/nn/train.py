@@ -319,8 +319,8 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
     metrics = {**results[kept].metrics,
                "seed": tc.seed + RESTART_SEED_STRIDE * kept,
                "seconds": sum(x.metrics["seconds"] for x in results),
-               # the epoch the interrupted restart went on from (0: nothing resumed)
-               "resumed_from_epoch": max(x.metrics["resumed_from_epoch"] for x in results),
+               # epochs taken from the restarts' checkpoints, not trained again (0: none)
+               "resumed_from_epoch": sum(x.metrics["resumed_from_epoch"] for x in results),
                "restarts": [{"seed": tc.seed + RESTART_SEED_STRIDE * r,
                              "training_score_pct": x.metrics["training_score_pct"],
                              "validation_gap_pct": x.metrics["validation_gap_pct"],
