@@ -53,11 +53,11 @@ def main() -> int:
         meds = [statistics.median(g) for g in gaps.values()]
         summary.append(f"{NAMES[preset]}: median {min(meds):+.2f} to {max(meds):+.2f} %, worst "
                        f"seed {w:+.2f} % ({where}; target {target:g} %)")
-    from ecogear.bench.run import _cpu
+    from ecogear.bench.run import cpu_model
     from ecogear.report import splice_docs, splice_readme
 
     # the seeds' spread depends on the CPU's float rounding (issue 27): say where it was run
-    where_run = f"{os.cpu_count()} cores, {_cpu()}, {datetime.date.today()}"
+    where_run = f"{os.cpu_count()} cores, {cpu_model()}, {datetime.date.today()}"
     table = "\n".join(rows) + f"\n\nMeasured on {where_run}.\n"
     line = ("Over training seeds 0-4 (`ecogear-sweep examples/seeds/PRESET.toml`, "
             f"`scripts/seeds_table.py`; {where_run}), the network's gap to the exact MPC per "

@@ -48,11 +48,11 @@ def main() -> int:
         serial_units = _unit_seconds(Path(tmp) / "serial")
         parallel = _run(sweep, Path(tmp) / "parallel", [])
         parallel_units = _unit_seconds(Path(tmp) / "parallel")
-    from ecogear.bench.run import _cpu
+    from ecogear.bench.run import cpu_model
 
     cores = os.cpu_count()
     text = textwrap.fill(
-        f"`{sweep}` on this machine ({cores} cores, {_cpu()}), "
+        f"`{sweep}` on this machine ({cores} cores, {cpu_model()}), "
         f"{datetime.date.today()}, measured in one run of `scripts/sweep_speedup.py`: "
         f"{serial:.0f} s with `--num-cpus 1` (the units one after another), {parallel:.0f} s "
         f"on every core: **{parallel / serial:.2f}x** the serial time (each run includes "

@@ -27,7 +27,8 @@ from . import methods, native
 from .windows import bench_windows, every_window
 
 
-def _cpu() -> str:
+def cpu_model() -> str:
+    """The CPU's model name, for the record of where a figure was measured."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -133,7 +134,7 @@ def run_bench(model_dir: Path, work: Path, log: Callable[[str], None] = print,
         by_grade[g] = (path, labels)
     every = {"nn": by_grade[use_grade], "dp": by_grade[False]}
     every_cycles = list(dict.fromkeys(c for c, _ in every["nn"][1]))
-    res: dict = {"machine": {"cpu": _cpu(), "platform": platform.platform(),
+    res: dict = {"machine": {"cpu": cpu_model(), "platform": platform.platform(),
                              "python": platform.python_version(), "casadi": casadi.__version__,
                              "cores": os.cpu_count()},
                  "model_dir": str(model_dir), "weights_sha256": manifest["weights_sha256"],

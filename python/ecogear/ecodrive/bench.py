@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ..bench import native
-from ..bench.run import _cpu, cross_entry
+from ..bench.run import cpu_model, cross_entry
 from ..bench.windows import hex_floats
 from ..codegen.generate import generate
 from ..codegen.targets import CROSS, TARGETS
@@ -92,8 +92,9 @@ def run_eco_bench(model_dir: Path, work: Path, log: Callable[[str], None] = prin
     m["pytorch"] = {"ns_per_call": {"median": (time.perf_counter_ns() - t0) / len(x)}}
     log(f"dp_python: the exact MPC of {DP_WINDOWS} windows, timed and counted")
     m["dp_python"] = _dp(s, lam, v_set)
-    return {"machine": {"cpu": _cpu()}, "problem": "ecodrive", "vehicle": s.cfg.vehicle.gear_ratios,
-            "windows": len(windows), "targets": list(targets), "methods": m}
+    return {"machine": {"cpu": cpu_model()}, "problem": "ecodrive",
+            "vehicle": s.cfg.vehicle.gear_ratios, "windows": len(windows),
+            "targets": list(targets), "methods": m}
 
 
 def _dp(s: EcoSetup, lam: float, v_set: float) -> dict:
