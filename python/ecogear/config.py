@@ -369,9 +369,7 @@ _TRUCK_TRAINING = {"cycles": ["arb-transient", "epa55", "epa65", "regional"],
 TRUCK_ROUTES = ("longhaul-hills", "longhaul-traffic")  # evaluated, never trained on
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    # Three networks, the best kept (training.restarts): over seeds 0-4 the worst seed's gap
-    # to the exact MPC fell from 0.27 to 0.08 % (UDDS) on this machine, for 3x the training
-    # time (docs/training.md).
+    # Three networks, the best kept (training.restarts; docs/training.md has the figures).
     "default": {"training": {"restarts": 3}},
     # As in the paper: no shift cost, no dwell, trained on NEDC only.
     "paper": {

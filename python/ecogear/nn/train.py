@@ -304,10 +304,10 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
                            "the C generated from it do not honour a minimum dwell; set it to 0 "
                            "to train (dp, bonmin, the rules and ecogear-codegen --controller dp "
                            "honour it)")
+    seeds = [tc.seed + RESTART_SEED_STRIDE * r for r in range(tc.restarts)]
     results = []
-    for r in range(tc.restarts):
-        seeded = dataclasses.replace(
-            cfg, training=dataclasses.replace(tc, seed=tc.seed + RESTART_SEED_STRIDE * r))
+    for r, seed in enumerate(seeds):
+        seeded = dataclasses.replace(cfg, training=dataclasses.replace(tc, seed=seed))
         ck = restart_checkpoint(checkpoint, r)
         desc = "training" if tc.restarts == 1 else f"training {r + 1}/{tc.restarts}"
         try:
@@ -317,16 +317,14 @@ def train(cfg: Config, show_progress: bool = True, checkpoint: Path | None = Non
     kept = min(range(len(results)),
                key=lambda r: (results[r].metrics["training_score_pct"], r))
     metrics = {**results[kept].metrics,
-               "seed": tc.seed + RESTART_SEED_STRIDE * kept,
+               "seed": seeds[kept],
                "seconds": sum(x.metrics["seconds"] for x in results),
                # epochs taken from the restarts' checkpoints, not trained again (0: none)
                "resumed_from_epoch": sum(x.metrics["resumed_from_epoch"] for x in results),
-               "restarts": [{"seed": tc.seed + RESTART_SEED_STRIDE * r,
-                             "training_score_pct": x.metrics["training_score_pct"],
-                             "validation_gap_pct": x.metrics["validation_gap_pct"],
-                             "seconds": x.metrics["seconds"],
-                             "resumed_from_epoch": x.metrics["resumed_from_epoch"]}
-                            for r, x in enumerate(results)]}
+               "restarts": [{"seed": seed, **{k: x.metrics[k] for k in (
+                                 "training_score_pct", "validation_gap_pct", "seconds",
+                                 "resumed_from_epoch")}}
+                            for seed, x in zip(seeds, results, strict=True)]}
     for r in range(1, tc.restarts):
         ck = restart_checkpoint(checkpoint, r)
         if ck is not None:
