@@ -18,7 +18,8 @@ from ecogear.ecodrive.controllers import DPController, RouteDPController
 from ecogear.ecodrive.cruise import CruiseControl
 from ecogear.ecodrive.dp import MissionTable, Weights, lattice_for, solve
 from ecogear.ecodrive.features import segments
-from ecogear.ecodrive.loss import StepModel
+from ecogear.ecodrive.loss import StepModel, best_gears, window_cost
+from ecogear.ecodrive.loss import Weights as LossWeights
 from ecogear.ecodrive.mission import Mission, band, mission_from_route
 from ecogear.ecodrive.pcc import PCCRule
 from ecogear.ecodrive.physics import DistanceModel, steady_time_weight
@@ -344,6 +345,31 @@ def test_the_relaxed_cost_is_the_step_model(truck4):
     assert np.array_equal(pen == 0, f)  # the penalty is on exactly the infeasible gears
     rel = np.abs(e[f] - st.energy_j[f]) / np.maximum(np.abs(st.energy_j[f]), 1e3)
     assert rel.max() < 3e-3  # float32
+
+
+def test_the_gear_targets_are_the_windows_best_gears_at_its_speeds(truck4):
+    """best_gears against every gear sequence of short windows, scored by window_cost with
+    one-hot gears (shifts, the envelope's penalty, steps without authority)."""
+    sm = StepModel.of(truck4.vehicle, 50.0)
+    w = LossWeights(1e6, 15_000.0, 1.2, 10_000.0)
+    rng = np.random.default_rng(3)
+    n, k, g = 64, 4, truck4.vehicle.num_gears
+    v = torch.tensor(rng.uniform(8, 28, (n, k + 1)), dtype=torch.float32)
+    grade = torch.tensor(rng.uniform(-0.06, 0.06, (n, k)), dtype=torch.float32)
+    mask = torch.ones(n, k)
+    mask[: n // 4, 3] = 0.0  # a window whose authority ends early
+    gear0 = torch.eye(g)[torch.from_numpy(rng.integers(0, g, n))]
+    zeros = torch.zeros(n)
+    best = best_gears(sm, w, v, grade, mask, gear0)
+    seqs = list(itertools.product(range(g), repeat=k))
+    costs = torch.stack([window_cost(sm, w, torch.eye(g)[list(q)].expand(n, k, g), v, grade,
+                                     grade * 0 - 1.0, mask, zeros, gear0, zeros)
+                         for q in seqs], dim=1)
+    got = window_cost(sm, w, torch.nn.functional.one_hot(best, g).float(), v, grade,
+                      grade * 0 - 1.0, mask, zeros, gear0, zeros)
+    assert torch.allclose(got, costs.min(1).values, rtol=1e-6, atol=1e-6)
+    # the climbs make some gears infeasible: the optimum is not the trivial hold
+    assert (best != gear0.argmax(-1)[:, None]).any()
 
 
 def test_the_network_exports_its_continuous_head_and_the_reader_accepts_only_that():

@@ -155,6 +155,13 @@ class EcoDriveConfig:
     validation_routes: int = _nonneg(default=3)
     windows_per_point: int = _pos(default=4)
     rounds: int = _pos(default=4)
+    # The window epochs' gears also learn by cross-entropy (this weight on its mean over a
+    # window's steps) towards the window's best gears at the plan's own speeds
+    # (ecogear.ecodrive.loss.best_gears): the relaxed cost's gradient vanishes once the
+    # softmax saturates on one gear. 0: the relaxed cost alone (truck12 then holds gear 9
+    # where the DP drives 10-12; its gaps at 0 / 30 / 100 over three seeds are in
+    # docs/ecodrive.md).
+    gear_target_weight: float = _nonneg(default=100.0)
     # Then closed-loop sequence training (ecogear.ecodrive.rollout): this many epochs of
     # rollouts of rollout_steps consecutive decisions from the network's own closed-loop
     # states, in `rounds` rounds (0: none), rollout_batch of them a step. 1024 at 2e-3 is

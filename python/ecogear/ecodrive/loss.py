@@ -141,3 +141,32 @@ def plan_cost(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
     v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo)], dim=1)
     v_last = v.gather(1, last[:, None])[:, 0]
     return window_cost(model, w, b, v, grade, lo, mask, time_w, gear0, v_last, shift), b
+
+
+@torch.no_grad()
+def best_gears(model: StepModel, w: Weights, v: torch.Tensor, grade: torch.Tensor,
+               mask: torch.Tensor, gear0: torch.Tensor, shift: torch.Tensor | float = 1.0
+               ) -> torch.Tensor:
+    """The gear sequence (B, K) that minimises the window's cost at the plan's own speeds v
+    (B, K+1): a Viterbi pass over the gears on the same step energies, envelope penalties
+    and shift cost as window_cost (the speed-dependent terms do not depend on the gear).
+    It is the MPC's exact optimum over its integer controls with the continuous ones held,
+    computed from the cost itself (no DP over speeds, no labels); steps without authority
+    cost nothing and keep the gear."""
+    energy, pen, _, _ = model.costs(v[:, :-1], v[:, 1:], grade)
+    c = (energy + pen) * mask[..., None] / w.scale_j
+    s = w.shift_j * shift / w.scale_j * mask  # (B, K)
+    n, k_steps, g = c.shape
+    cost = c[:, 0] + s[:, :1] * (1.0 - gear0)
+    came: list[torch.Tensor] = []
+    for k in range(1, k_steps):
+        low, arg = cost.min(-1, keepdim=True)
+        switch = low + s[:, k: k + 1] < cost  # cheaper to come from the best gear, shifted
+        came.append(torch.where(switch, arg, torch.arange(g).expand(n, g)))
+        cost = torch.where(switch, low + s[:, k: k + 1], cost) + c[:, k]
+    gear = cost.argmin(-1)
+    out = [gear]
+    for prev in reversed(came):
+        gear = prev.gather(1, gear[:, None])[:, 0]
+        out.append(gear)
+    return torch.stack(out[::-1], dim=1)

@@ -1,7 +1,11 @@
 """Training of the eco-drive network directly on the MPC cost (no DP or Bonmin labels; the DP
 only measures), as the paper trains the gear-only one: each window's relaxed cost
 (ecogear.ecodrive.loss) plus the binary penalty B(1-B), with the soft-argmax K and the
-binary penalty annealed as the trucks' gear-only training is.
+binary penalty annealed as the trucks' gear-only training is, plus a cross-entropy of the
+gears towards the window's best gears at the plan's own speeds (ecodrive.gear_target_weight;
+a Viterbi pass over the same cost, ecogear.ecodrive.loss.best_gears): once the softmax
+saturates on one gear the relaxed cost no longer moves it, and over 12 gears it saturates
+on the gear that is safe on the steepest synthetic climbs.
 
 Data: windows of synthetic hilly roads and the configured training routes, at random points
 with random set speeds, time weights, speeds and gears; then, in rounds, the states the
@@ -29,7 +33,7 @@ from ..nn.spec import NetSpec
 from . import rollout as rollouts
 from .controllers import DPController
 from .features import segments
-from .loss import StepModel, Weights, plan_cost
+from .loss import StepModel, Weights, band_speed, best_gears, plan_cost
 from .mission import Mission, mission_from_route
 from .net import EcoNetController
 from .setup import EcoSetup
@@ -72,15 +76,26 @@ class _Batch:
 
 
 def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, idx: torch.Tensor,
-          k: torch.Tensor, w_binary: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+          k: torch.Tensor, w_binary: torch.Tensor, shift: torch.Tensor,
+          w_gear: float = 0.0) -> torch.Tensor:
     """The mean relaxed cost of a batch (k, w_binary and the shift cost's factor: 0-d
-    tensors, so that annealing them does not recompile the compiled loss)."""
-    cost, b = plan_cost(model, w, net.outputs(bt.x[idx]), bt.v0[idx], bt.grade[idx],
-                        bt.hi[idx], bt.lo[idx], bt.mask[idx], bt.last[idx], bt.time_w[idx],
-                        bt.gear0[idx], k, shift)
+    tensors, so that annealing them does not recompile the compiled loss), plus w_gear
+    times the cross-entropy of the gears towards the window's best gears at the plan's own
+    speeds (ecogear.ecodrive.loss.best_gears)."""
+    out = net.outputs(bt.x[idx])
+    grade, hi, lo, mask = bt.grade[idx], bt.hi[idx], bt.lo[idx], bt.mask[idx]
+    cost, b = plan_cost(model, w, out, bt.v0[idx], grade, hi, lo, mask, bt.last[idx],
+                        bt.time_w[idx], bt.gear0[idx], k, shift)
     # the kinetic energy the window starts with is a constant: taken out for readable losses
     ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0[idx] ** 2 / w.scale_j
-    return (cost + ke0 + w_binary * binary_penalty(b)).mean()
+    loss = cost + ke0 + w_binary * binary_penalty(b)
+    if w_gear > 0.0:
+        g = b.shape[-1]
+        v = torch.cat([bt.v0[idx, None], band_speed(out[..., g], hi, lo)], dim=1).detach()
+        best = best_gears(model, w, v, grade, mask, bt.gear0[idx], shift)
+        logp = torch.log_softmax(k * out[..., :g], dim=-1).gather(-1, best[..., None])[..., 0]
+        loss = loss - w_gear * (logp * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)
+    return loss.mean()
 
 
 def _epoch(opt: torch.optim.Optimizer, n: int, batch: int, gen: torch.Generator,
@@ -250,7 +265,7 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                 total, count = _epoch(
                     opt, len(bt), e.batch_size, gen,
                     lambda idx, bt=bt, kt=kt, wbt=wbt, sht=sht: loss_fn(
-                        net, model, w, bt, idx, kt, wbt, sht))
+                        net, model, w, bt, idx, kt, wbt, sht, e.gear_target_weight))
                 history.append(total / max(count, 1))
                 epoch += 1
             gaps = scorer.gaps(net)
