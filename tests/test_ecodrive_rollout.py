@@ -56,7 +56,9 @@ def _model(s):
         e.band_penalty_j_per_mps, s.cfg.problem.shift_cost_j, e.terminal_ke_weight, 1e4)
 
 
-def test_a_rollout_of_no_steps_is_the_window_loss(setup):
+@pytest.mark.parametrize("w_gear", [0.0, 100.0])
+def test_a_rollout_of_no_steps_is_the_window_loss(setup, w_gear):
+    """With the gears' cross-entropy too (its weight in both)."""
     s, mission, net = setup
     model, w = _model(s)
     rng = np.random.default_rng(0)
@@ -69,13 +71,16 @@ def test_a_rollout_of_no_steps_is_the_window_loss(setup):
     k, w_bin = torch.tensor(10.0), torch.tensor(0.2)
     idx = torch.arange(len(pts))
     with torch.no_grad():
-        window = _loss(net, model, w, bt, idx, k, w_bin, torch.tensor(1.0))
+        window = _loss(net, model, w, bt, idx, k, w_bin, torch.tensor(1.0), w_gear)
         rd = rollout.roads(s, [mission])
         roll = rollout.rollout_loss(net, model, w, rd, torch.from_numpy(pts),
                                     torch.from_numpy(speeds.astype(np.float32)),
                                     torch.from_numpy(gears), torch.full((len(pts),), 9.0e4),
-                                    0, 10.0, 0.2)
+                                    0, 10.0, 0.2, w_gear=w_gear)
+        plain = _loss(net, model, w, bt, idx, k, w_bin, torch.tensor(1.0))
     assert float(roll) == pytest.approx(float(window), rel=1e-5)
+    if w_gear:  # the random network's gears are not the windows' best
+        assert float(window) > float(plain) + 1.0
 
 
 def test_a_rollout_drives_what_the_closed_loop_drives(setup):

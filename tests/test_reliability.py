@@ -37,9 +37,17 @@ TOP = Vehicle(load_config()).top_speed_mps
 TRAIN = ("--epochs", "20", "--restarts", "2", "--no-progress")
 
 
+def _default_sigint() -> None:
+    # a suite started in the background (`cmd &` without job control) hands its children
+    # SIGINT ignored, and Python then installs no KeyboardInterrupt handler: the training
+    # would rightly run on through the test's Ctrl-C
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _train(out: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(cli_argv("ecogear-train", "--out", str(out), *TRAIN, *extra),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
 
 
 def _checkpoint_epoch(path: Path) -> int:

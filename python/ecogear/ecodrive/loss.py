@@ -170,3 +170,17 @@ def best_gears(model: StepModel, w: Weights, v: torch.Tensor, grade: torch.Tenso
         gear = prev.gather(1, gear[:, None])[:, 0]
         out.append(gear)
     return torch.stack(out[::-1], dim=1)
+
+
+def gear_target_loglik(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
+                       grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
+                       mask: torch.Tensor, gear0: torch.Tensor, k: torch.Tensor | float,
+                       weight: float, shift: torch.Tensor | float = 1.0) -> torch.Tensor:
+    """Per window (B,): `weight` times the log-likelihood of best_gears at the plan's own
+    end speeds under the plan's gears softmax(k z), averaged over the steps with authority
+    (a loss subtracts it: the gears' cross-entropy)."""
+    g = gear0.shape[-1]
+    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo)], dim=1).detach()
+    best = best_gears(model, w, v, grade, mask, gear0, shift)
+    logp = torch.log_softmax(k * out[..., :g], dim=-1).gather(-1, best[..., None])[..., 0]
+    return weight * (logp * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)

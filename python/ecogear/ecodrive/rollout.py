@@ -30,7 +30,7 @@ from ..cycles import KMH
 from ..nn.loss import binary_penalty
 from ..nn.model import GearNet
 from .features import SLACK_KMH, TIME_UNIT_W
-from .loss import StepModel, Weights, band_speed, plan_cost, window_cost
+from .loss import StepModel, Weights, band_speed, gear_target_loglik, plan_cost, window_cost
 from .mission import Mission, band
 from .setup import EcoSetup
 from .windows import authority
@@ -97,10 +97,11 @@ def starts(r: Roads, missions: list[Mission], length: int,
 
 def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: torch.Tensor,
                  v: torch.Tensor, gear: torch.Tensor, time_w: torch.Tensor, length: int,
-                 k: float, w_binary: float, trace: list[torch.Tensor] | None = None
-                 ) -> torch.Tensor:
+                 k: float, w_binary: float, trace: list[torch.Tensor] | None = None,
+                 w_gear: float = 0.0) -> torch.Tensor:
     """Mean over the batch of `length` closed-loop steps plus the terminal window's relaxed
-    cost, scaled as the window loss; `trace` collects each step's (speed reached, gear)."""
+    cost (and w_gear times its gears' cross-entropy, as the window loss has), scaled as the
+    window loss; `trace` collects each step's (speed reached, gear)."""
     g_count = net.spec.num_gears
     g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
     tw = (time_w / TIME_UNIT_W)[:, None]
@@ -117,7 +118,11 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
             n = r.steps[p]
             mask = (torch.arange(hi.shape[1])[None] < n[:, None]).to(torch.float32)
             tail, b = plan_cost(model, w, out, v, r.grade[p], hi, lo, mask, n, time_w, g, k)
-            return (total + tail + w_binary * binary_penalty(b)).mean()
+            tail = tail + w_binary * binary_penalty(b)
+            if w_gear > 0.0:
+                tail = tail - gear_target_loglik(model, w, out, v, r.grade[p], hi, lo, mask,
+                                                 g, k, w_gear)
+            return (total + tail).mean()
         first = out[:, 0]
         v1 = band_speed(first[:, g_count], hi[:, 0], lo[:, 0])
         # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the

@@ -33,7 +33,7 @@ from ..nn.spec import NetSpec
 from . import rollout as rollouts
 from .controllers import DPController
 from .features import segments
-from .loss import StepModel, Weights, band_speed, best_gears, plan_cost
+from .loss import StepModel, Weights, gear_target_loglik, plan_cost
 from .mission import Mission, mission_from_route
 from .net import EcoNetController
 from .setup import EcoSetup
@@ -90,11 +90,8 @@ def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, idx: torch.Ten
     ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0[idx] ** 2 / w.scale_j
     loss = cost + ke0 + w_binary * binary_penalty(b)
     if w_gear > 0.0:
-        g = b.shape[-1]
-        v = torch.cat([bt.v0[idx, None], band_speed(out[..., g], hi, lo)], dim=1).detach()
-        best = best_gears(model, w, v, grade, mask, bt.gear0[idx], shift)
-        logp = torch.log_softmax(k * out[..., :g], dim=-1).gather(-1, best[..., None])[..., 0]
-        loss = loss - w_gear * (logp * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)
+        loss = loss - gear_target_loglik(model, w, out, bt.v0[idx], grade, hi, lo, mask,
+                                         bt.gear0[idx], k, w_gear, shift)
     return loss.mean()
 
 
@@ -189,7 +186,8 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
             t, c = _epoch(opt, len(point), batch, gen,
                           lambda idx, p=point, v=v0, g=gear, tw=time_w: rollouts.rollout_loss(
                               net, model, w, rd, p[idx], v[idx], g[idx], tw[idx], length,
-                              net.spec.softargmax_k, tc.w_binary))
+                              net.spec.softargmax_k, tc.w_binary,
+                              w_gear=e.rollout_gear_target_weight))
             total, count = total + t, count + c
             epoch += 1
         gaps = scorer.gaps(net)
