@@ -172,7 +172,7 @@ class EcoDriveConfig:
     rollout_batch: int = _pos(default=1024)
     rollout_learning_rate: float = _pos(default=2e-3)
     # the gears' cross-entropy (as gear_target_weight) on the rollouts' terminal plan too;
-    # off until judged over three seeds (two seeds so far: docs/ecodrive.md)
+    # off: over three seeds it helps `regional` and worsens `epa65-return` (docs/ecodrive.md)
     rollout_gear_target_weight: float = _nonneg(default=0.0)
     # torch.compile the relaxed cost (4x faster per batch after a minute of compiling)
     compile_loss: bool = True
