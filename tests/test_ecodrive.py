@@ -360,13 +360,14 @@ def test_the_gear_targets_are_the_windows_best_gears_at_its_speeds(truck4):
     mask[: n // 4, 3] = 0.0  # a window whose authority ends early
     gear0 = torch.eye(g)[torch.from_numpy(rng.integers(0, g, n))]
     zeros = torch.zeros(n)
+    no_floor = torch.full_like(grade, -1.0)  # no band penalty: gear-independent anyway
     best = best_gears(sm, w, v, grade, mask, gear0)
     seqs = list(itertools.product(range(g), repeat=k))
     costs = torch.stack([window_cost(sm, w, torch.eye(g)[list(q)].expand(n, k, g), v, grade,
-                                     grade * 0 - 1.0, mask, zeros, gear0, zeros)
+                                     no_floor, mask, zeros, gear0, zeros)
                          for q in seqs], dim=1)
     got = window_cost(sm, w, torch.nn.functional.one_hot(best, g).float(), v, grade,
-                      grade * 0 - 1.0, mask, zeros, gear0, zeros)
+                      no_floor, mask, zeros, gear0, zeros)
     assert torch.allclose(got, costs.min(1).values, rtol=1e-6, atol=1e-6)
     # the climbs make some gears infeasible: the optimum is not the trivial hold
     assert (best != gear0.argmax(-1)[:, None]).any()

@@ -158,11 +158,12 @@ def best_gears(model: StepModel, w: Weights, v: torch.Tensor, grade: torch.Tenso
     s = w.shift_j * shift / w.scale_j * mask  # (B, K)
     n, k_steps, g = c.shape
     cost = c[:, 0] + s[:, :1] * (1.0 - gear0)
+    stay = torch.arange(g).expand(n, g)
     came: list[torch.Tensor] = []
     for k in range(1, k_steps):
         low, arg = cost.min(-1, keepdim=True)
         switch = low + s[:, k: k + 1] < cost  # cheaper to come from the best gear, shifted
-        came.append(torch.where(switch, arg, torch.arange(g).expand(n, g)))
+        came.append(torch.where(switch, arg, stay))
         cost = torch.where(switch, low + s[:, k: k + 1], cost) + c[:, k]
     gear = cost.argmin(-1)
     out = [gear]
