@@ -22,6 +22,7 @@ from ecogear.nn.controller import NNController
 from ecogear.nn.features import window_features
 from ecogear.problem import CycleProblem, costs_from
 from ecogear.problems import of_config
+from ecogear.provenance import source_digest
 from ecogear.sim import simulate
 from ecogear.vehicle import Vehicle
 
@@ -47,6 +48,7 @@ def test_generated_files_and_provenance(host, model):
     assert (host / "build" / "libecogear_controller.so").is_file()
     lib = CLib(host / "build" / "libecogear_controller.so")
     assert lib.model_hash == manifest["weights_sha256"]
+    assert manifest["source_sha256"] == source_digest()  # the code that trained it
 
 
 def test_host_selftest_passes(host):

@@ -285,3 +285,31 @@ def test_a_network_off_the_baselines_trip_time_has_no_saving(tmp_path):
                 c[name].update(time_error_pct=0.01, objective_at_cc_time_kwh=at)
     nn = [r for r in rows(spec, units) if r["controller"] == "nn"]
     assert nn[0]["error"] == "" and nn[0]["gap_to_dp_pct"] == pytest.approx(1.5)
+
+
+def test_a_unit_runs_only_on_the_sweeps_own_source(tmp_path):
+    """Every stored result is keyed by ecogear's source, and a worker whose source is not
+    the driver's (the code edited during a sweep, another version on a node) runs nothing
+    and stores nothing, nor does the unit that needs its training: a sweep once gave one
+    seed's network other bits than a fresh training of the same config."""
+    from ecogear import provenance
+    from ecogear.sweep.engine import _call, plan
+
+    quick = Path(__file__).resolve().parents[1] / "examples" / "ecodrive_quick.toml"
+    spec = load_sweep(_sweep(tmp_path, f'preset = "truck4"\nconfig = "{quick}"\n'))
+    now = provenance.source_files()
+    edited = {**now, "package/ecodrive/loss.py": "0" * 64}
+    assert provenance.changed(now, edited) == ["package/ecodrive/loss.py"]
+    assert provenance.source_digest(now) != provenance.source_digest(edited)
+    units, other = plan(spec, tmp_path / "out"), plan(spec, tmp_path / "out", edited)
+    assert all(u.source == now for u in units)
+    assert not {u.record for u in units} & {u.record for u in other}  # nothing reused
+    calls = []
+    ran = _call(now, lambda *a: calls.append(a) or {"ok": True}, 1)
+    assert ran == {"ok": True} and calls == [(1,)]
+    refused = _call(edited, lambda *a: calls.append(a) or {"ok": True}, 1)
+    assert not refused["ok"] and refused["transient"] and len(calls) == 1
+    assert "package/ecodrive/loss.py differ): not run" in refused["error"]
+    needing = _call(now, lambda *a: calls.append(a) or {"ok": True}, refused)
+    assert needing is refused and len(calls) == 1
+    assert not list((tmp_path / "out").rglob("*.json"))

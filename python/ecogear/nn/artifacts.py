@@ -16,6 +16,7 @@ from .. import __version__
 from ..atomic import atomic_path, write_json
 from ..config import Config
 from ..errors import EcogearError
+from ..provenance import source_digest
 from .export import OPSET, folded_layers, to_onnx
 from .manifest import MANIFEST_FORMAT, MOTOR_MAP, read_manifest, sha256_file, weights_digest
 from .model import GearNet
@@ -49,6 +50,7 @@ def save_artifacts(out: Path, net: GearNet, cfg: Config, metrics: dict[str, Any]
     manifest = {
         "format": MANIFEST_FORMAT,
         "ecogear_version": __version__,
+        "source_sha256": source_digest(),  # the code that trained it (ecogear.provenance)
         "config": cfg.to_dict(),
         "config_sha256": cfg.digest(),
         "weights_sha256": weights_digest(folded_layers(net), spec.softargmax_k),

@@ -3,7 +3,10 @@ and build depending on its training's result. Local by default (a Ray instance o
 machine's cores); `address` joins a running cluster (`ray start --head`). Units whose result
 is stored are not submitted again, so a second run of the same sweep does no work and never
 starts Ray. A task whose worker dies is retried by Ray (max_retries); its result file is
-written once, under its digest, so nothing is lost or counted twice."""
+written once, under its digest, so nothing is lost or counted twice. Every digest includes
+ecogear's source (ecogear.provenance): results of other code are not reused, and a worker
+whose source is not the driver's (edited during the sweep, another version on a node) does
+not run its unit."""
 
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .. import provenance
 from ..errors import EcogearError
 from . import units
 from .spec import SweepSpec, unit_digest
@@ -36,6 +40,7 @@ class Unit:
     args: tuple
     needs: Unit | None = None
     result: dict | None = field(default=None, repr=False)
+    source: dict[str, str] = field(default_factory=dict, repr=False)  # the driver's
 
     @property
     def done(self) -> bool:
@@ -46,8 +51,11 @@ TRAINED = object()  # in a unit's arguments: where its training's result goes
 EXACT_MPC = "dp"  # what the networks' gap is to, in either problem
 
 
-def plan(spec: SweepSpec, out: Path) -> list[Unit]:
-    """Every unit of the sweep, the trainings first."""
+def plan(spec: SweepSpec, out: Path, source: dict[str, str] | None = None) -> list[Unit]:
+    """Every unit of the sweep, the trainings first; source: ecogear's source files
+    (provenance.source_files(), the code now by default), in every unit's digest."""
+    source = provenance.source_files() if source is None else source
+    code = provenance.source_digest(source)
     todo: list[Unit] = []
     # the networks' gap is to the exact MPC, which does not depend on the seed: it runs once
     # per cell, beside the baselines (the table shows the baselines)
@@ -56,7 +64,7 @@ def plan(spec: SweepSpec, out: Path) -> list[Unit]:
         for preview in spec.previews:
             c = cell.cfg if preview is None else _with_preview(cell.cfg, preview)
             key = unit_digest("baselines", config=c.digest(), cycles=spec.cycles,
-                              controllers=against)
+                              controllers=against, source=code)
             rec = out / "evals" / f"{key}.json"
             todo.append(Unit("baselines", cell.index, None, preview, rec, units.eval_unit,
                              (c.to_dict(), c.base_dir, spec.cycles, against, preview,
@@ -64,7 +72,7 @@ def plan(spec: SweepSpec, out: Path) -> list[Unit]:
             for seed in spec.seeds:
                 s = _with_seed(c, seed)
                 sd = s.to_dict()
-                mkey = unit_digest("train", config=s.digest())
+                mkey = unit_digest("train", config=s.digest(), source=code)
                 rec = out / "models" / f"{mkey}.json"
                 train = Unit("train", cell.index, seed, preview, rec, units.train_unit,
                              (sd, s.base_dir, str(out / "models" / mkey)))
@@ -81,6 +89,8 @@ def plan(spec: SweepSpec, out: Path) -> list[Unit]:
                                      (sd, s.base_dir, TRAINED, spec.target,
                                       str(out / "builds" / key), str(rec)), needs=train))
     order = {"train": 0, "baselines": 1, "network": 2, "build": 3}
+    for u in todo:
+        u.source = source
     return sorted(todo, key=lambda u: order[u.kind])
 
 
@@ -152,7 +162,7 @@ def run(todo: list[Unit], address: str | None, num_cpus: int | None,
             dep = None if u.needs is None else refs.get(id(u.needs), u.needs.result)
             # named so a cluster's tools show what runs (the worker's title: ray::ecogear-train)
             ref = task.options(name=f"ecogear-{u.kind}").remote(
-                u.fn, *(dep if a is TRAINED else a for a in u.args))
+                u.source, u.fn, *(dep if a is TRAINED else a for a in u.args))
             refs[id(u)] = ref
             by_ref[ref] = u
         waiting = list(by_ref)
@@ -169,7 +179,18 @@ def run(todo: list[Unit], address: str | None, num_cpus: int | None,
         ray.shutdown()
 
 
-def _call(fn: Callable[..., dict], *args: Any) -> dict:
+def _call(source: dict[str, str], fn: Callable[..., dict], *args: Any) -> dict:
+    """fn(*args) if this worker's ecogear source is the driver's; else a failed result that
+    is not stored, and neither is that of a unit needing it (a later sweep runs them)."""
+    for a in args:  # a training not run
+        if isinstance(a, dict) and a.get("transient"):
+            return a
+    if diff := provenance.changed(source, provenance.source_files()):
+        more = f" and {len(diff) - 1} more" if len(diff) > 1 else ""
+        return {"ok": False, "transient": True,
+                "error": f"ecogear's source here is not the sweep's ({diff[0]}{more} "
+                         "differ): not run; run the sweep again once the code is final (on "
+                         "a cluster: the same ecogear on every node)"}
     return fn(*args)
 
 
