@@ -373,6 +373,35 @@ def test_the_gear_targets_are_the_windows_best_gears_at_its_speeds(truck4):
     assert (best != gear0.argmax(-1)[:, None]).any()
 
 
+def test_a_zero_speed_output_holds_the_speed_now_and_torch_reads_it_as_numpy():
+    """The end speed is a sigmoid across the band centred on the speed now: a raw output of
+    0 holds it (clamped within HOLD_EPS of the band's ends), large outputs reach the band's
+    ends, and the slope in the output stays a sigmoid's (<= 1/4 of the span). The network
+    then learns departures from holding: with a plain sigmoid its first step on a flat road
+    settled 2 km/h above the set speed (truck4)."""
+    from ecogear.ecodrive.features import HOLD_EPS, SLACK_KMH, end_speeds
+    from ecogear.ecodrive.loss import band_speed
+
+    rng = np.random.default_rng(3)
+    hi = rng.uniform(14.0, 24.0, 500).astype(np.float32)
+    lo = (hi - rng.uniform(0.0, 4.0, 500)).astype(np.float32)
+    slack = np.float32(SLACK_KMH * KMH)
+    span = hi - lo + slack
+    inside = (lo - slack + span * rng.uniform(HOLD_EPS, 1 - HOLD_EPS, 500)).astype(np.float32)
+    assert np.allclose(end_speeds(np.zeros(500), hi, lo, inside), inside, atol=2e-6)
+    far = end_speeds(np.zeros(500), hi, lo, hi + 5.0)  # above the band: held at its top
+    assert np.allclose(far, lo - slack + span * np.float32(1 - HOLD_EPS), atol=2e-6)
+    for v0 in (inside, hi + 5.0, lo - 5.0):
+        assert np.allclose(end_speeds(np.full(500, 30.0), hi, lo, v0), hi, atol=1e-5)
+        assert np.allclose(end_speeds(np.full(500, -30.0), hi, lo, v0), lo - slack, atol=1e-5)
+        y = rng.normal(0.0, 3.0, 500).astype(np.float32)
+        v = end_speeds(y, hi, lo, v0)
+        t = band_speed(*(torch.from_numpy(np.asarray(a, np.float32)) for a in (y, hi, lo, v0)))
+        assert np.allclose(t.numpy(), v, atol=2e-6)
+        slope = (end_speeds(y + 1e-2, hi, lo, v0) - end_speeds(y - 1e-2, hi, lo, v0)) / 2e-2
+        assert (slope >= -1e-3).all() and (slope <= 0.25 * span + 1e-3).all()
+
+
 def test_the_network_exports_its_continuous_head_and_the_reader_accepts_only_that():
     import onnx
     import onnxruntime as ort

@@ -167,3 +167,26 @@ def test_truck12s_routine_fits_the_m7s_flash_and_ram(tmp_path):
     print(f"truck12 eco-drive on the M7: flash {flash} B, RAM {ram} B, stack <= {stack} B")
     assert flash <= 64 * 1024 and ram == 4  # the integrity latch, nothing else mutable
     assert stack <= 4 * 1024
+
+
+def test_a_model_of_the_earlier_speed_output_is_refused_in_one_line(eco_model, tmp_path):
+    """A model whose manifest does not say its end speed is read as end_speeds reads it (the
+    plain sigmoid of an earlier ecogear) would drive other speeds: evaluation and codegen
+    refuse it, naming the field, and leave nothing behind."""
+    import json
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(eco_model, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    del manifest["problem"]["speed_output"]
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    for cmd in (["ecogear-codegen", "--model", str(old), "--target", "host", "--out",
+                 str(tmp_path / "gen")],
+                ["ecogear-eval", "--preset", "truck4", "--problem", "ecodrive", "--model",
+                 str(old), "--controller", "nn", "--cycle", "epa65"]):
+        r = run_cli(*cmd)
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert "manifest.json: problem.speed_output is None" in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "gen").exists()

@@ -16,8 +16,9 @@ import numpy as np
 from .. import __version__
 from ..config import Config
 from ..cycles import KMH, MAX_GRADE
+from ..ecodrive.artifacts import check_speed_output
 from ..ecodrive.decide import decision
-from ..ecodrive.features import SLACK_KMH, TIME_UNIT_W, end_speeds, inputs
+from ..ecodrive.features import HOLD_EPS, SLACK_KMH, TIME_UNIT_W, end_speeds, inputs
 from ..ecodrive.mission import band
 from ..ecodrive.physics import NEWTON_STEPS, ReachTerms
 from ..ecodrive.setup import EcoSetup
@@ -100,9 +101,12 @@ def _golden(model, s: EcoSetup, ctx: dict, time_w: float,
         hi, lo = band(limit, v_set, e, s.cfg.driver.decel_mps2)
         y = u[i, 0, 0]
         first = np.concatenate([logits[i, 0], [y]])
-        want = float(end_speeds(y, hi[0], lo[0]))
-        # the raw output's bound through the band, plus the tanh's error over the band
-        speed_tol = float(((hi[0] - lo[0]) + slack) * (0.25 * tol_y + 5e-7) + 1e-6)
+        want = float(end_speeds(y, hi[0], lo[0], v0))
+        # the raw output's bound through the band (a shifted sigmoid: slope <= 1/4), plus the
+        # tanh's error (4.2e-7) through the hold mapping (ds/dt <= (1 - eps) / (2 eps))
+        amp = (1.0 - HOLD_EPS) / (2.0 * HOLD_EPS)
+        speed_tol = float(((hi[0] - lo[0]) + slack) * (0.25 * tol_y + 4.2e-7 * amp + 1e-6)
+                          + 1e-6)
         d = decision(s.model, first, float(hi[0]), float(lo[0]), v0, float(grade[0]))
         c_lo, c_hi = (float(v) for v in s.model.comfort_range(v0))
         bounds = [float(lo[0]), float(hi[0]), c_lo, c_hi]
@@ -179,6 +183,7 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
     from ..errors import EcogearError
 
     model, manifest, cfg, ir = load_network(model_dir, prefix)
+    check_speed_output(model_dir, manifest)
     if ir.continuous != 1:
         raise EcogearError(f"{model_dir}/model.onnx: an eco-drive network has one continuous "
                            f"output per step (the end speed), this one has {ir.continuous}")
@@ -204,7 +209,9 @@ def render_ecodrive(model_dir: Path, prefix: str | None, command: str,
         "under_kmh": format(e.under_kmh, "g"), "over_mps": lit(e.over_kmh * KMH),
         "under_mps": lit(e.under_kmh * KMH), "margin_zero": lit(0.0),
         "brake_lit": lit(2.0 * cfg.driver.decel_mps2 * e.step_m),
-        "slack_mps": lit(SLACK_KMH * KMH), "time_unit_inv": lit(1.0 / TIME_UNIT_W),
+        "slack_mps": lit(SLACK_KMH * KMH), "hold_lo": lit(HOLD_EPS),
+        "hold_hi": lit(np.float32(1.0) - np.float32(HOLD_EPS)),
+        "time_unit_inv": lit(1.0 / TIME_UNIT_W),
         "accel": format(cfg.driver.accel_mps2, "g"), "decel": format(cfg.driver.decel_mps2, "g"),
         "clip_tol": dlit(TOL_MPS), "tol_margin": format(TOL_MARGIN, "g"),
         "tol_speed": format(TOL_SPEED, "g"), "newton_steps": NEWTON_STEPS,

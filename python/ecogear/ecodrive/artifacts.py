@@ -10,6 +10,17 @@ from ..errors import EcogearError
 from ..nn.artifacts import load_model
 from ..nn.manifest import check_matches
 from ..nn.model import GearNet
+from .features import SPEED_OUTPUT
+
+
+def check_speed_output(model_dir: str | Path, manifest: dict) -> None:
+    """A model whose end-speed output is read otherwise than end_speeds reads it is refused
+    (its speeds would be wrong, not off by a rounding)."""
+    got = manifest.get("problem", {}).get("speed_output")
+    if got != SPEED_OUTPUT:
+        raise EcogearError(f"{model_dir}: manifest.json: problem.speed_output is {got!r}, this "
+                           f"ecogear reads {SPEED_OUTPUT!r} (a model of an earlier ecogear): "
+                           "train it again")
 
 
 def load_eco_net(model_dir: str | Path, cfg: Config) -> GearNet:
@@ -18,6 +29,7 @@ def load_eco_net(model_dir: str | Path, cfg: Config) -> GearNet:
     if kind != "ecodrive":
         raise EcogearError(f"{model_dir}: a {kind} model, not an eco-drive one (train it with "
                            "--problem ecodrive)")
+    check_speed_output(model_dir, manifest)
     check_matches(model_dir, manifest, cfg)
     mine = manifest["config"]["ecodrive"]
     for key in ("step_m", "horizon_m"):

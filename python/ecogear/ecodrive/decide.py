@@ -23,7 +23,7 @@ def asked(out: np.ndarray, hi0: float, lo0: float, v0: float, num_gears: int,
     z = np.array(out[:num_gears], np.float32)
     if margin:
         z[gear] += np.float32(margin)
-    v1 = float(end_speeds(out[num_gears], hi0, lo0))
+    v1 = float(end_speeds(out[num_gears], hi0, lo0, v0))
     return Decision(v1, int(np.argmax(z)), scores=z.astype(np.float64))
 
 

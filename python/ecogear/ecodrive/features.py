@@ -17,6 +17,11 @@ from ..cycles import KMH
 
 TIME_UNIT_W = 1.0e5  # the time weight enters the network in units of 100 kW
 SLACK_KMH = 2.0  # how far below the band the network's end speeds reach
+HOLD_EPS = 0.02  # a raw output of 0 holds the speed now, within this fraction of the band
+# How a model's end-speed output is read (its manifest's problem.speed_output): "hold", a
+# sigmoid across the band centred on the speed now (end_speeds); models of the earlier
+# reading (the sigmoid alone, no such field) are refused.
+SPEED_OUTPUT = "hold"
 
 
 def segments(k: int, g: int) -> tuple[tuple[str, int], ...]:
@@ -36,10 +41,13 @@ def inputs(grade: np.ndarray, hi: np.ndarray, v_now: np.ndarray, v_set: np.ndarr
                            np.asarray(hi, np.float32).reshape(b, -1), scalars, onehot], axis=1)
 
 
-def end_speeds(y: np.ndarray, hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
+def end_speeds(y: np.ndarray, hi: np.ndarray, lo: np.ndarray, v0: float | np.ndarray
+               ) -> np.ndarray:
     """v_k+1 from the raw outputs y (..., K), in float32 as the C computes it."""
-    y, hi, lo = (np.asarray(a, np.float32) for a in (y, hi, lo))
+    y, hi, lo, v0 = (np.asarray(a, np.float32) for a in (y, hi, lo, v0))
     slack = np.float32(SLACK_KMH * KMH)
-    half = np.float32(0.5)
-    s = half + half * np.tanh(half * y)  # sigmoid, written as the C computes it
-    return (lo - slack) + ((hi - lo) + slack) * s
+    half, one, two = np.float32(0.5), np.float32(1.0), np.float32(2.0)
+    span = (hi - lo) + slack
+    p0 = np.clip((v0 - (lo - slack)) / span, np.float32(HOLD_EPS), one - np.float32(HOLD_EPS))
+    t = np.tanh(half * y)
+    return (lo - slack) + span * (p0 * (one + t) / (one + t * (two * p0 - one)))

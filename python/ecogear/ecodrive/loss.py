@@ -23,7 +23,7 @@ import torch
 from ..config import Config
 from ..cycles import KMH
 from ..vehicle import Vehicle
-from .features import SLACK_KMH
+from .features import HOLD_EPS, SLACK_KMH
 
 # Penalties where the DP has no transition: per unit of traction torque beyond the envelope
 # (relative), per unit of motor speed beyond the limit (relative), per m/s^2 beyond comfort.
@@ -122,10 +122,14 @@ def window_cost(model: StepModel, w: Weights, b: torch.Tensor, v: torch.Tensor,
     return total / w.scale_j
 
 
-def band_speed(y: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor) -> torch.Tensor:
+def band_speed(y: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, v0: torch.Tensor
+               ) -> torch.Tensor:
     """The end speed of raw outputs y (ecogear.ecodrive.features.end_speeds in torch)."""
     slack = SLACK_KMH * KMH
-    return lo - slack + (hi - lo + slack) * torch.sigmoid(y)
+    span = hi - lo + slack
+    p0 = torch.clamp((v0 - (lo - slack)) / span, HOLD_EPS, 1.0 - HOLD_EPS)
+    t = torch.tanh(0.5 * y)
+    return lo - slack + span * (p0 * (1.0 + t) / (1.0 + t * (2.0 * p0 - 1.0)))
 
 
 def plan_cost(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
@@ -138,7 +142,7 @@ def plan_cost(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
     the steps with authority."""
     g = gear0.shape[-1]
     b = torch.softmax(k * out[..., :g], dim=-1)
-    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo)], dim=1)
+    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo, v0[:, None])], dim=1)
     v_last = v.gather(1, last[:, None])[:, 0]
     return window_cost(model, w, b, v, grade, lo, mask, time_w, gear0, v_last, shift), b
 
@@ -181,7 +185,7 @@ def gear_target_loglik(model: StepModel, w: Weights, out: torch.Tensor, v0: torc
     end speeds under the plan's gears softmax(k z), averaged over the steps with authority
     (a loss subtracts it: the gears' cross-entropy)."""
     g = gear0.shape[-1]
-    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo)], dim=1).detach()
+    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo, v0[:, None])], dim=1).detach()
     best = best_gears(model, w, v, grade, mask, gear0, shift)
     logp = torch.log_softmax(k * out[..., :g], dim=-1).gather(-1, best[..., None])[..., 0]
     return weight * (logp * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)

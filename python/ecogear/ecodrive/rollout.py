@@ -124,7 +124,7 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
                                                  g, k, w_gear)
             return (total + tail).mean()
         first = out[:, 0]
-        v1 = band_speed(first[:, g_count], hi[:, 0], lo[:, 0])
+        v1 = band_speed(first[:, g_count], hi[:, 0], lo[:, 0], v)
         # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the
         # band's top again (a limit beats comfort braking); clamped above 0 before the root,
         # whose gradient at 0 is infinite (and 0 * inf is NaN)

@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 from ..config import Config
+from ..ecodrive.features import SPEED_OUTPUT
 from ..errors import EcogearError
 from . import Problem
 
@@ -29,13 +30,15 @@ def _section(cfg: Config, metrics: dict) -> dict:
         "problem": {"kind": "ecodrive", "time_weight_w": metrics["time_weight_w"],
                     "eco_map": metrics["eco_map"], "step_m": e.step_m, "horizon": n,
                     "set_speed_kmh": e.set_speed_kmh, "under_kmh": e.under_kmh,
-                    "over_kmh": e.over_kmh, "min_speed_kmh": e.min_speed_kmh},
+                    "over_kmh": e.over_kmh, "min_speed_kmh": e.min_speed_kmh,
+                    "speed_output": SPEED_OUTPUT},
         "outputs": [
             {"name": "logits", "shape": [n, g], "meaning": "z per horizon step and gear"},
             {"name": "b", "shape": [n, g], "meaning": "softmax(K z): relaxed binary controls"},
             {"name": "u", "shape": [n, 1],
              "meaning": "the end speed's raw output: v = lo - slack + (hi - lo + slack) "
-                        "sigmoid(u) within the band (ecogear.ecodrive.features)"},
+                        "sigmoid(u + logit(p0)) within the band, p0 the speed now's place in "
+                        "it (u = 0 holds it; ecogear.ecodrive.features.end_speeds)"},
         ],
     }
 
