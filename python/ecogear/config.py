@@ -172,7 +172,7 @@ class EcoDriveConfig:
     rollout_batch: int = _pos(default=1024)
     rollout_learning_rate: float = _pos(default=2e-3)
     # the gears' cross-entropy (as gear_target_weight) on the rollouts' terminal plan too;
-    # off: over three seeds it helps `regional` and worsens `epa65-return` (docs/ecodrive.md)
+    # off by default (truck4 has not been measured with it), truck12's preset sets 100
     rollout_gear_target_weight: float = _nonneg(default=0.0)
     # torch.compile the relaxed cost (4x faster per batch after a minute of compiling)
     compile_loss: bool = True
@@ -413,6 +413,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "driver": {"speed_limit_kmh": 105.0},
         "training": {**_TRUCK_TRAINING, "epochs": 50},  # 12x the windows of one gear
         "codegen": {"windows": _TRUCK_TRAINING["cycles"]},
+        # the gears' cross-entropy in the rollouts too: over seeds 0-2 `regional`'s worst
+        # seed 0.63 -> 0.20 % above the receding DP (docs/ecodrive.md)
+        "ecodrive": {"rollout_gear_target_weight": 100.0},
     },
 }
 
