@@ -24,7 +24,8 @@ from ecogear.ecodrive.mission import Mission, band, mission_from_route
 from ecogear.ecodrive.pcc import PCCRule
 from ecogear.ecodrive.physics import DistanceModel, steady_time_weight
 from ecogear.ecodrive.setup import EcoSetup
-from ecogear.ecodrive.sim import Decision, shield, simulate
+from ecogear.ecodrive.sim import Decision, Observation, shield, simulate
+from ecogear.ecodrive.synthetic import hilly_route, training_routes
 from ecogear.ecodrive.tradeoff import at_trip_time
 from ecogear.errors import EcogearError
 from ecogear.route import Route
@@ -113,6 +114,32 @@ def test_stops_a_step_apart_are_merged():
               np.zeros(4), np.array([0, 10.0, 5.0, 0]))
     m = mission_from_route(r, cfg, 30.0)
     assert m.limit[20] > 0 and m.limit[21] == 0 and m.stop_s[21] == 15.0
+
+
+def test_the_synthetic_roads_hand_over_to_the_driver_now_and_then():
+    """Towns and stops (the band's top below the lowest speed the controller may drive) on
+    the training roads, none near their ends, and the hills' profile as without them."""
+    cfg = _cfg()
+    routes = training_routes(0, 16, 30_000.0)
+    handovers, stops = 0, 0
+    for r in routes:
+        m = mission_from_route(r, cfg, 30.0)
+        hi, _ = band(m.limit[1:], m.set_speed, cfg.ecodrive, cfg.driver.decel_mps2)
+        engaged = hi >= np.float32(cfg.ecodrive.min_speed_kmh * KMH)
+        off = np.flatnonzero(engaged[:-1] & ~engaged[1:])
+        assert r.flying and engaged[:40].all() and engaged[-40:].all()
+        handovers += len(off)
+        stops += int((m.limit == 0).sum())
+    assert handovers >= 16 and stops >= 8  # about 2 a road, half of them stops
+    again = training_routes(0, 16, 30_000.0)
+    for r, s in zip(routes, again, strict=True):
+        assert np.array_equal(r.distance_m, s.distance_m)  # deterministic
+    # the rows added for them sit on the grade profile of the same road without them
+    rng = np.random.default_rng(0)
+    bare = [hilly_route(rng, 30_000.0, f"synthetic{k}") for k in range(16)]
+    for r, b in zip(routes, bare, strict=True):
+        assert set(b.distance_m) <= set(r.distance_m)
+        assert np.allclose(np.interp(r.distance_m, b.distance_m, b.grade), r.grade)
 
 
 def test_the_band_brakes_in_time_for_every_lower_limit():
@@ -477,3 +504,39 @@ def test_the_table_withholds_a_saving_off_cruise_controls_trip_time():
     assert "n/a: no time weight searched brings the controller within 0.5 %" in text
     res["routes"]["epa65"]["controllers"]["nn"] = entry(0.3, 0.5, 0.3)
     assert "n/a" not in format_markdown(res)
+
+
+def test_the_dp_brakes_in_the_gear_that_regenerates_most_where_its_lattice_cannot():
+    """A limit falling as fast as comfort braking allows leaves the lattice no reachable end
+    speed (its rounding asks a little more). The DP then brakes to the band's top in the gear
+    that drives that step for the least energy and shift cost, not in the gear it is in."""
+    cfg = _cfg("truck12")
+    veh = Vehicle(cfg)
+    model = DistanceModel(veh, cfg.ecodrive.step_m)
+    d = np.array([0.0, 3000.0, 3500.0])
+    r = Route("brake", d, np.array([80.0, 0.0, 80.0]) * KMH, np.zeros(3), np.array([0, 10, 0.0]),
+              flying=True)
+    m = mission_from_route(r, cfg, veh.top_speed_mps)
+    k = round(cfg.ecodrive.horizon_m / cfg.ecodrive.step_m)
+    dp = DPController(cfg, model, 9.0e4)
+    dp.reset(m)
+    top = veh.num_gears - 1
+    seen = 0
+    for i in range(40, 60):
+        grade, limit = m.horizon(i, k)
+        hi, lo = band(limit, m.set_speed, cfg.ecodrive, cfg.driver.decel_mps2)
+        if hi[0] < cfg.ecodrive.min_speed_kmh * KMH or hi[0] >= hi[-1]:
+            continue
+        # on the braking envelope: the speed now is the band's top of the step before
+        v0 = float(np.sqrt(hi[0] ** 2 + 2.0 * cfg.driver.decel_mps2 * cfg.ecodrive.step_m))
+        obs = Observation(i, v0, top, grade, limit, hi, lo, m.set_speed, m)
+        if dp.plan(obs).feasible:
+            continue
+        seen += 1
+        want = dp.decide(obs)
+        st = model.steps(v0, want.speed, float(grade[0]))
+        cost = st.energy_j + cfg.problem.shift_cost_j * (np.arange(veh.num_gears) != top)
+        assert want.speed == pytest.approx(float(hi[0]), abs=1e-4)
+        assert want.gear == int(np.argmin(np.where(st.feasible, cost, np.inf)))
+        assert want.gear != top and cost[want.gear] < cost[top] - 1e5  # 100 kJ more regen
+    assert seen >= 1

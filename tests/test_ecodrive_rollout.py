@@ -93,9 +93,9 @@ def test_a_rollout_drives_what_the_closed_loop_drives(setup):
     gears = np.concatenate([[r.gears[0]], r.gears[:-1]])  # the gear engaged at each point
     rd = rollout.roads(s, [mission])
     length = 40
-    point, v0, gear, tw = rollout.starts(rd, [mission], length,
-                                         [(r.speeds[:-1], gears, time_w)])
-    assert len(point) == mission.num_steps - length
+    point, v0, gear, tw, handover = rollout.starts(rd, [mission], length,
+                                                   [(r.speeds[:-1], gears, time_w)])
+    assert len(point) == mission.num_steps - length and (handover == length + 1).all()
     chosen = torch.tensor([0, 25, 70])
     trace: list[torch.Tensor] = []
     loss = rollout.rollout_loss(net, model, w, rd, point[chosen], v0[chosen], gear[chosen],
@@ -109,3 +109,59 @@ def test_a_rollout_drives_what_the_closed_loop_drives(setup):
     grads = [p.grad for p in net.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     assert any(float(g.abs().max()) > 0 for g in grads)
+
+
+def test_a_rollout_that_reaches_a_stop_ends_there(setup):
+    """It drives the closed loop's steps up to the last point with authority and books the
+    kinetic energy it hands over to the driver model at κ, whatever its length."""
+    s, _, net = setup
+    model, w = _model(s)
+    d = np.arange(0.0, 8001.0, 250.0)
+    target = np.where(d == 5000.0, 0.0, 90.0 * KMH)
+    stand = np.where(d == 5000.0, 10.0, 0.0)
+    route = Route("stop", d, target, 0.02 * np.sin(d / 700.0), stand, flying=True)
+    mission = mission_from_route(route, s.cfg, s.vehicle.top_speed_mps)
+    time_w = 9.0e4
+    r = simulate(mission, EcoNetController(net, time_w), s.cfg, s.model, s.driver())
+    gears = np.concatenate([[r.gears[0]], r.gears[:-1]])
+    rd = rollout.roads(s, [mission])
+    first_off = int(np.flatnonzero(~rd.engaged)[0])  # the driver takes over there
+    assert 90 < first_off < 100 and r.engaged[:first_off].all()
+    got = {}
+    for length in (30, 45):
+        point, v0, gear, tw, handover = rollout.starts(rd, [mission], length,
+                                                       [(r.speeds[:-1], gears, time_w)])
+        near = torch.nonzero((point >= first_off - 25) & (point < first_off))[:, 0]
+        assert len(near) == 25 and (handover[near] == first_off - point[near]).all()
+        trace: list[torch.Tensor] = []
+        with torch.no_grad():
+            loss = rollout.rollout_loss(net, model, w, rd, point[near], v0[near], gear[near],
+                                        tw[near], length, 10.0, 0.2, trace,
+                                        handover=handover[near])
+        got[length] = float(loss)
+        driven = torch.stack(trace, dim=1).numpy()
+        for row, p in enumerate(point[near].numpy()):
+            h = first_off - p
+            assert np.abs(driven[row, :h, 0] - r.speeds[p + 1: first_off + 1]).max() \
+                < 2e-3 * KMH
+            assert (driven[row, :h, 1] == r.gears[p: first_off]).all()
+    assert got[30] == pytest.approx(got[45], rel=1e-6)
+    # what the closed loop paid from each start to the handover, and the energy it handed over
+    from ecogear.ecodrive.loss import window_cost
+    one = torch.ones(1, 1)
+    want = []
+    for p in range(first_off - 25, first_off):
+        v = r.speeds
+        cost = w.terminal_ke * 0.5 * model.delta_m * (v[p] ** 2 - v[first_off] ** 2)
+        cost /= w.scale_j
+        for q in range(p, first_off):
+            g_now = torch.nn.functional.one_hot(torch.tensor([[int(r.gears[q])]]),
+                                                s.vehicle.num_gears).float()
+            g_was = torch.nn.functional.one_hot(torch.tensor([int(gears[q])]),
+                                                s.vehicle.num_gears).float()
+            cost += float(window_cost(model, w, g_now, torch.tensor([[v[q], v[q + 1]]],
+                                                                    dtype=torch.float32),
+                                      rd.grade[q: q + 1, :1], rd.lo[q: q + 1, :1], one,
+                                      torch.tensor([time_w]), g_was, torch.zeros(1)))
+        want.append(cost)
+    assert got[30] == pytest.approx(float(np.mean(want)), rel=1e-4)

@@ -15,7 +15,7 @@ from .dp import Lattice, MissionTable, Plan, Weights, lattice_for, solve
 from .mission import Mission, band, has_authority
 from .physics import DistanceModel
 from .setup import EcoSetup
-from .sim import Decision, Observation, simulate
+from .sim import Decision, Observation, shield, simulate
 
 FOLLOW_MPS = 1e-5  # the car is on the plan (the band's float32 top moves it by 4e-7 m/s)
 
@@ -72,9 +72,23 @@ class DPController:
 
     def decide(self, obs: Observation) -> Decision:
         p = self.plan(obs)
-        if not p.feasible:  # nothing on the lattice is reachable: the shield's fallback
-            return Decision(float(obs.hi[0]), obs.gear)
+        if not p.feasible:
+            return self.fallback(obs)
         return Decision(min(float(p.speeds[1]), float(obs.hi[0])), int(p.gears[0]))
+
+    def fallback(self, obs: Observation) -> Decision:
+        """Where nothing on the lattice is reachable (a limit falling as fast as comfort
+        braking allows, which the lattice's rounding makes a little faster): the band's top
+        as the shield makes it drivable, in the gear that drives that step for the least
+        energy and shift cost. Keeping the gear instead cost truck12's dp 0.3 kWh on
+        `regional`: two braking steps in 11th regenerate half what 6th does."""
+        out = shield(self.tables.model, obs.speed, float(obs.grade[0]), float(obs.hi[0]),
+                     float(obs.lo[0]), Decision(float(obs.hi[0]), obs.gear))
+        cost = out.costs.energy_j + self.weights.shift_j * (np.arange(len(out.costs.energy_j))
+                                                            != obs.gear)
+        gear = int(np.argmin(np.where(out.costs.feasible, cost, np.inf))) \
+            if out.costs.feasible.any() else out.gear
+        return Decision(out.speed, gear)
 
 
 class RouteDPController(DPController):
@@ -109,7 +123,7 @@ class RouteDPController(DPController):
                   self.slack)
         if not p.feasible:
             self._plan = None
-            return Decision(float(obs.hi[0]), obs.gear)
+            return self.fallback(obs)
         self._plan = (obs.i, p)
         return Decision(min(float(p.speeds[1]), float(obs.hi[0])), int(p.gears[0]))
 

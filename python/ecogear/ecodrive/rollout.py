@@ -4,7 +4,11 @@ its own closed loop reached, each decision fed the horizon at its point, the spe
 previous decision reached and the gear it chose, and is charged what the truck pays for each
 step (the chosen speed clipped to the band and the comfort limits as the shield clips it,
 its energy in the chosen gear, λ Δt, the shift cost and the envelope's penalty), plus the
-relaxed plan of the window after the last step as the terminal cost.
+relaxed plan of the window after the last step as the terminal cost. A rollout that reaches
+a town or a stop (where the driver model takes over) ends there, its terminal cost the
+kinetic energy it hands over at κ as the window loss values it: without such rollouts the
+last kilometre before each was trained by the window loss alone, and truck4's network
+coasted down too early before them.
 
 The window loss trusts the whole plan it scores, but in closed loop only the first step of
 each plan is driven and the plan is made again from the next point: a network whose plans
@@ -68,49 +72,67 @@ def roads(s: EcoSetup, missions: list[Mission]) -> Roads:
                  torch.from_numpy(v_set), offsets, engaged)
 
 
+def _runs(engaged: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per point of one mission: how many consecutive points from it have authority, and
+    whether that run ends at a point without (a handover) rather than at the mission's end."""
+    n = len(engaged)
+    run = np.zeros(n + 1, np.int64)
+    for i in range(n - 1, -1, -1):
+        run[i] = run[i + 1] + 1 if engaged[i] else 0
+    nxt = np.minimum(np.arange(n) + run[:n], n)  # the first point without, or n
+    return run[:n], nxt < n
+
+
 def starts(r: Roads, missions: list[Mission], length: int,
            states: list[tuple[np.ndarray, np.ndarray, float]]
-           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Rollout starts where the controller has authority over all length + 1 points and the
-    closed loop was in its band there: (point, speed, gear, time weight) tensors."""
-    p_all, v_all, g_all, w_all = [], [], [], []
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rollout starts where the controller has authority and the closed loop was in its band:
+    (point, speed, gear, time weight, handover) tensors, handover the steps driven before the
+    driver model takes over (length + 1: it does not within the rollout, which then needs
+    authority over all length + 1 points of its mission)."""
+    p_all, v_all, g_all, w_all, h_all = [], [], [], [], []
     for off, m, (speeds, gears, w) in zip(r.offsets, missions, states, strict=True):
-        n = m.num_steps - length
-        if n <= 0:
-            continue
         eng = r.engaged[off: off + m.num_steps]
-        # authority over the whole rollout: a sliding all() over length + 1 points
-        run = np.convolve(eng.astype(int), np.ones(length + 1, int), "valid")[:n]
-        lo0 = r.lo[off: off + n, 0].numpy()
-        ok = (run == length + 1) & (speeds[:n] >= lo0 - SLACK_KMH * KMH)
+        run, handed = _runs(eng)
+        lo0 = r.lo[off: off + m.num_steps, 0].numpy()
+        ok = ((run >= length + 1) | (handed & (run >= 1))) \
+            & (speeds >= lo0 - SLACK_KMH * KMH)
         idx = np.flatnonzero(ok)
         p_all.append(off + idx)
         v_all.append(speeds[idx])
         g_all.append(gears[idx])
         w_all.append(np.full(len(idx), w))
+        h_all.append(np.minimum(run[idx], length + 1))
     cat = np.concatenate
     return (torch.from_numpy(cat(p_all).astype(np.int64)),
             torch.from_numpy(cat(v_all).astype(np.float32)),
             torch.from_numpy(cat(g_all).astype(np.int64)),
-            torch.from_numpy(cat(w_all).astype(np.float32)))
+            torch.from_numpy(cat(w_all).astype(np.float32)),
+            torch.from_numpy(cat(h_all).astype(np.int64)))
 
 
 def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: torch.Tensor,
                  v: torch.Tensor, gear: torch.Tensor, time_w: torch.Tensor, length: int,
                  k: float, w_binary: float, trace: list[torch.Tensor] | None = None,
-                 w_gear: float = 0.0) -> torch.Tensor:
+                 w_gear: float = 0.0, handover: torch.Tensor | None = None) -> torch.Tensor:
     """Mean over the batch of `length` closed-loop steps plus the terminal window's relaxed
     cost (and w_gear times its gears' cross-entropy, as the window loss has), scaled as the
-    window loss; `trace` collects each step's (speed reached, gear)."""
+    window loss; a rollout whose `handover` (starts()) is within `length` steps drives that
+    many and books -κ times the kinetic energy it hands over instead of the terminal window
+    (after it its speed and gear stay); `trace` collects each step's (speed reached, gear)."""
     g_count = net.spec.num_gears
     g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
     tw = (time_w / TIME_UNIT_W)[:, None]
     two_ds = 2.0 * model.step_m
+    if handover is None:
+        handover = torch.full_like(point, length + 1)
     # the start's kinetic energy (the window loss adds it too: a constant)
     total = w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
     ones, zero = torch.ones(len(v), 1), torch.zeros(len(v))
     for t in range(length + 1):
-        p = point + t
+        alive = t < handover
+        # a handed-over rollout reads its last point with authority again (finite, unused)
+        p = point + torch.minimum(torch.tensor(t), handover - 1)
         x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
         out = net.outputs(x)
         hi, lo = r.hi[p], r.lo[p]
@@ -122,7 +144,8 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
             if w_gear > 0.0:
                 tail = tail - gear_target_loglik(model, w, out, v, r.grade[p], hi, lo, mask,
                                                  g, k, w_gear)
-            return (total + tail).mean()
+            handed = -w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
+            return (total + torch.where(alive, tail, handed)).mean()
         first = out[:, 0]
         v1 = band_speed(first[:, g_count], hi[:, 0], lo[:, 0], v)
         # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the
@@ -141,11 +164,12 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
         can = can | ~can.any(-1, keepdim=True)
         gear = torch.where(can, logits, -torch.inf).argmax(-1)
         if trace is not None:
-            trace.append(torch.stack([v1.detach(), gear.to(v1.dtype)], dim=1))
+            trace.append(torch.stack([v1.detach(), gear.to(v1.dtype)], dim=1) * alive[:, None])
         hard = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
         # the step as a one-step window ending nowhere (no terminal value): energy in the
         # driven gear, λ Δt, the band's and comfort's penalties, the shift from g
-        total = total + window_cost(model, w, hard[:, None], torch.stack([v, v1], dim=1),
-                                    r.grade[p, :1], lo[:, :1], ones, time_w, g, zero)
-        g, v = hard, v1
+        step = window_cost(model, w, hard[:, None], torch.stack([v, v1], dim=1),
+                           r.grade[p, :1], lo[:, :1], ones, time_w, g, zero)
+        total = total + alive * step
+        g, v = torch.where(alive[:, None], hard, g), torch.where(alive, v1, v)
     raise AssertionError("unreachable")

@@ -177,17 +177,18 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
     epoch = 0
     for rnd in range(e.rounds):
         states = _closed_loop_states(s, net, train_m, rng)
-        point, v0, gear, time_w = rollouts.starts(rd, train_m, length, states)
+        point, v0, gear, time_w, handover = rollouts.starts(rd, train_m, length, states)
         batch = min(e.rollout_batch, len(point))  # short roads: one batch of them all
         total, count = 0.0, 0
         for _ in range(per_round):
             if epoch >= e.rollout_epochs or not batch:  # no road is a rollout long
                 break
             t, c = _epoch(opt, len(point), batch, gen,
-                          lambda idx, p=point, v=v0, g=gear, tw=time_w: rollouts.rollout_loss(
+                          lambda idx, p=point, v=v0, g=gear, tw=time_w, h=handover:
+                          rollouts.rollout_loss(
                               net, model, w, rd, p[idx], v[idx], g[idx], tw[idx], length,
                               net.spec.softargmax_k, tc.w_binary,
-                              w_gear=e.rollout_gear_target_weight))
+                              w_gear=e.rollout_gear_target_weight, handover=h[idx]))
             total, count = total + t, count + c
             epoch += 1
         gaps = scorer.gaps(net)
