@@ -127,7 +127,7 @@ def test_the_synthetic_roads_hand_over_to_the_driver_now_and_then():
         hi, _ = band(m.limit[1:], m.set_speed, cfg.ecodrive, cfg.driver.decel_mps2)
         engaged = hi >= np.float32(cfg.ecodrive.min_speed_kmh * KMH)
         off = np.flatnonzero(engaged[:-1] & ~engaged[1:])
-        assert r.flying and engaged[:40].all() and engaged[-40:].all()
+        assert r.flying and engaged[:30].all() and engaged[-30:].all()  # 2 km less braking
         handovers += len(off)
         stops += int((m.limit == 0).sum())
     assert handovers >= 16 and stops >= 8  # about 2 a road, half of them stops

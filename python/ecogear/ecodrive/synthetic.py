@@ -13,11 +13,11 @@ from ..cycles import KMH
 from ..route import Route
 
 MAX_GRADE = 0.06
-# Handovers per breakpoint: without them the network learned the approach to a town or a
-# stop (the band's top falling below the lowest speed the controller may drive) from the
-# training routes' few alone, and on truck4's `regional` coasted down too early before
-# each (docs/ecodrive.md, "Handovers in the synthetic roads").
-HANDOVER_P = 0.05
+# Handovers per breakpoint stretch (about one every 8 km): without them the network learned
+# the approach to a town or a stop (the band's top falling below the lowest speed the
+# controller may drive) from the training routes' few alone, and braked too early before
+# each (docs/ecodrive.md, "Towns and stops in the training").
+HANDOVER_P = 0.10
 
 
 def hilly_route(rng: np.random.Generator, length_m: float, name: str,
