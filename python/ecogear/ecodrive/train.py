@@ -126,8 +126,11 @@ def _ramp(epoch: int, length: float, start: float) -> float:
 
 
 class _Scorer:
-    """Closed-loop gap (percent of the DP's energy) of a network on the validation roads at
-    the configured time weight: (J_nn - J_dp) / E_dp with J = objective + λ time."""
+    """Closed-loop gap of a network on the validation roads at the configured time weight,
+    in percent of the DP's J = objective + λ time: (J_nn - J_dp) / J_dp. Not of the DP's
+    energy, which a road that descends more than it climbs brings near zero or below (a
+    synthetic road of -3.3 kWh made one road's 1.7-12 % of J read as 13-95 % and outweigh
+    the other roads of the mean)."""
 
     def __init__(self, s: EcoSetup, missions: list[Mission]) -> None:
         self.s, self.missions = s, missions
@@ -136,14 +139,14 @@ class _Scorer:
         for m in missions:
             r = simulate(m, DPController(s.cfg, s.model, self.time_w), s.cfg, s.model,
                          s.driver())
-            self.dp.append((r.objective_j + self.time_w * r.time_s, r.booked_energy_j))
+            self.dp.append(r.objective_j + self.time_w * r.time_s)
 
     def gaps(self, net: GearNet) -> list[float]:
         out = []
-        for m, (j_dp, e_dp) in zip(self.missions, self.dp, strict=True):
+        for m, j_dp in zip(self.missions, self.dp, strict=True):
             r = simulate(m, EcoNetController(net, self.time_w), self.s.cfg, self.s.model,
                          self.s.driver())
-            out.append(100.0 * (r.objective_j + self.time_w * r.time_s - j_dp) / abs(e_dp))
+            out.append(100.0 * (r.objective_j + self.time_w * r.time_s - j_dp) / j_dp)
         return out
 
 
