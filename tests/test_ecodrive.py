@@ -481,7 +481,7 @@ def test_a_bad_eco_drive_config_is_one_line():
 
 def test_the_table_withholds_a_saving_off_cruise_controls_trip_time():
     """A calibrated controller that no time weight brings within 0.5 % of cruise control's
-    trip time has no saving or gap in ecogear-eval's table (the quick recipe's network ends
+    trip time has no saving or gap in ecogear-eval's table (the quick recipe's network ended
     about 7 % slower on epa65-return and once read as 6 % 'saved')."""
     from ecogear.ecodrive.report import format_markdown
 
