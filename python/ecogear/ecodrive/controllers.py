@@ -80,12 +80,14 @@ class DPController:
         """Where nothing on the lattice is reachable (a limit falling as fast as comfort
         braking allows, which the lattice's rounding makes a little faster): the band's top
         as the shield makes it drivable, in the gear that drives that step for the least
-        energy and shift cost. Keeping the gear instead cost truck12's dp 0.3 kWh on
-        `regional`: two braking steps in 11th regenerate half what 6th does."""
-        out = shield(self.tables.model, obs.speed, float(obs.grade[0]), float(obs.hi[0]),
+        energy and shift cost. Keeping the gear instead cost truck12's dp 0.4 kWh (1 %) on
+        `regional`: two braking steps in 11th regenerate half what 6th does. (The lattice
+        itself still cannot follow such a limit: its plan dips below the band there.)"""
+        model = self.tables.model
+        out = shield(model, obs.speed, float(obs.grade[0]), float(obs.hi[0]),
                      float(obs.lo[0]), Decision(float(obs.hi[0]), obs.gear))
-        cost = out.costs.energy_j + self.weights.shift_j * (np.arange(len(out.costs.energy_j))
-                                                            != obs.gear)
+        shifted = np.arange(model.num_gears) != obs.gear
+        cost = out.costs.energy_j + self.weights.shift_j * shifted
         gear = int(np.argmin(np.where(out.costs.feasible, cost, np.inf))) \
             if out.costs.feasible.any() else out.gear
         return Decision(out.speed, gear)

@@ -132,7 +132,7 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     for t in range(length + 1):
         alive = t < handover
         # a handed-over rollout reads its last point with authority again (finite, unused)
-        p = point + torch.minimum(torch.tensor(t), handover - 1)
+        p = point + torch.clamp(handover - 1, max=t)
         x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
         out = net.outputs(x)
         hi, lo = r.hi[p], r.lo[p]
