@@ -359,6 +359,29 @@ def test_the_trip_time_search_brackets_and_interpolates():
     assert out.time_w == 400_000 and out.time_error > 0.5
 
 
+def test_the_front_adds_to_the_equal_time_searchs_own_runs(truck4):
+    """The energy-time front of a calibrated controller is the equal-time search's runs plus
+    the front's factors it has not run, each weight run once, in the order of the weight."""
+    from ecogear.ecodrive.evaluate import FRONT_FACTORS, evaluate_route
+
+    m = mission_from_route(_route([0.0, 0.03, -0.03, 0.0, 0.02, -0.02, 0.0]), truck4.cfg,
+                           30.0)
+    ran: list[float] = []
+
+    def dp(w: float) -> DPController:
+        ran.append(w)
+        return DPController(truck4.cfg, truck4.model, w)
+
+    out = evaluate_route(truck4, m, ["cc", "dp"], {"cc": lambda: CruiseControl(
+        truck4.driver()), "dp": dp})
+    weights = [p["time_weight_w"] for p in out["fronts"]["dp"]]
+    searched = out["controllers"]["dp"]["runs"]
+    assert len(ran) == len(set(ran)) == len(weights)  # no weight run twice
+    assert weights == sorted(set(ran))
+    assert {f * truck4.time_weight for f in FRONT_FACTORS} <= set(weights)
+    assert len(weights) < searched + len(FRONT_FACTORS)  # the bracket's two came free
+
+
 def test_the_relaxed_cost_is_the_step_model(truck4):
     sm = StepModel.of(truck4.vehicle, 50.0)
     rng = np.random.default_rng(1)

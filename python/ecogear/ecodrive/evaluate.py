@@ -36,7 +36,9 @@ from .sim import MissionResult, simulate
 from .tradeoff import at_trip_time
 
 FRONT = ("dp", "nn")  # their energy-time fronts
-FRONT_FACTORS = (0.6, 0.75, 0.9, 1.0, 1.15, 1.35, 1.6)  # of the derived time weight
+# The front's time weights, as factors of the derived one, besides the equal-time search's
+# own runs (which start at BRACKET, so those two come free)
+FRONT_FACTORS = (0.6, 0.8, 1.0, 1.25, 1.6)
 BRACKET = (0.8, 1.25)  # the equal-time search starts within these factors of it
 LIMITS = (0.25, 4.0)  # and goes no further than these
 
@@ -112,11 +114,13 @@ def evaluate_route(s: EcoSetup, mission: Mission, controllers: Sequence[str], ma
         out["controllers"][name] = e
         runs[name] = cal.result
         if front and name in FRONT:
-            pts = [(w, r.time_s, r.objective_j) for w, r in
-                   ((f * lam, simulate(mission, make[name](f * lam), cfg, model, s.driver()))
-                    for f in FRONT_FACTORS)]
+            pts = {w: (t, o) for w, t, o in cal.runs}
+            for w in (f * lam for f in FRONT_FACTORS):
+                if w not in pts:
+                    r = simulate(mission, make[name](w), cfg, model, s.driver())
+                    pts[w] = (r.time_s, r.objective_j)
             out["fronts"][name] = [{"time_weight_w": w, "time_s": t, "objective_kwh": o / 3.6e6}
-                                   for w, t, o in pts]
+                                   for w, (t, o) in sorted(pts.items())]
     out["controllers"] = {"cc": {**cc.summary(), "saving_vs_cc_pct": 0.0,
                                  "time_vs_cc_pct": 0.0}, **out["controllers"]}
     dp = out["controllers"].get("dp")
