@@ -111,16 +111,42 @@ def test_a_rollout_drives_what_the_closed_loop_drives(setup):
     assert any(float(g.abs().max()) > 0 for g in grads)
 
 
+def _stop_mission(s):
+    """8 km of ±2 % waves with a stop of 10 s at 5 km."""
+    d = np.arange(0.0, 8001.0, 250.0)
+    target = np.where(d == 5000.0, 0.0, 90.0 * KMH)
+    stand = np.where(d == 5000.0, 10.0, 0.0)
+    route = Route("stop", d, target, 0.02 * np.sin(d / 700.0), stand, flying=True)
+    return mission_from_route(route, s.cfg, s.vehicle.top_speed_mps)
+
+
+def test_the_approaches_to_a_stop_are_repeated_among_the_starts(setup):
+    """Starts whose window reaches a handover (here: those whose horizon sees the stop, up
+    to the first point without authority) come 1 + approach_repeat times, every other start
+    once."""
+    s, _, net = setup
+    mission = _stop_mission(s)
+    r = simulate(mission, EcoNetController(net, 9.0e4), s.cfg, s.model, s.driver())
+    states = [(r.speeds[:-1], np.concatenate([[r.gears[0]], r.gears[:-1]]), 9.0e4)]
+    rd = rollout.roads(s, [mission])
+    first_off = int(np.flatnonzero(~rd.engaged)[0])
+    once = rollout.starts(rd, [mission], 20, states)[0].numpy()
+    point = rollout.starts(rd, [mission], 20, states, approach_repeat=2)[0].numpy()
+    seen = np.bincount(point, minlength=mission.num_steps)
+    stop = round(5000.0 / mission.step_m)
+    p = np.arange(mission.num_steps)
+    near = (p + s.horizon >= stop) & (p < first_off)
+    assert near[once].sum() == first_off - (stop - s.horizon) > 20  # all of them are starts
+    assert (seen[once] == np.where(near[once], 3, 1)).all()
+    assert seen.sum() == len(once) + 2 * near.sum()
+
+
 def test_a_rollout_that_reaches_a_stop_ends_there(setup):
     """It drives the closed loop's steps up to the last point with authority and books the
     kinetic energy it hands over to the driver model at κ, whatever its length."""
     s, _, net = setup
     model, w = _model(s)
-    d = np.arange(0.0, 8001.0, 250.0)
-    target = np.where(d == 5000.0, 0.0, 90.0 * KMH)
-    stand = np.where(d == 5000.0, 10.0, 0.0)
-    route = Route("stop", d, target, 0.02 * np.sin(d / 700.0), stand, flying=True)
-    mission = mission_from_route(route, s.cfg, s.vehicle.top_speed_mps)
+    mission = _stop_mission(s)
     time_w = 9.0e4
     r = simulate(mission, EcoNetController(net, time_w), s.cfg, s.model, s.driver())
     gears = np.concatenate([[r.gears[0]], r.gears[:-1]])

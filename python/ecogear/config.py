@@ -171,6 +171,11 @@ class EcoDriveConfig:
     rollout_steps: int = _pos(default=20)
     rollout_batch: int = _pos(default=1024)
     rollout_learning_rate: float = _pos(default=2e-3)
+    # rollout starts whose window reaches a town or a stop (the handover to the driver model
+    # within the horizon) are taken this many more times: they are a sixth of the starts,
+    # and the approach to them was what the networks lost on `regional` (2026-12-24, seeds 0
+    # and 2: truck4 0.387 / 0.373 -> 0.341 / 0.236 % above the receding DP; docs/ecodrive.md)
+    rollout_approach_repeat: int = _nonneg(default=3)
     # the gears' cross-entropy (as gear_target_weight) on the rollouts' terminal plan too;
     # off by default (truck4 has not been measured with it), truck12's preset sets 100
     rollout_gear_target_weight: float = _nonneg(default=0.0)

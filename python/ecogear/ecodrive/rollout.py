@@ -84,12 +84,13 @@ def _runs(engaged: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def starts(r: Roads, missions: list[Mission], length: int,
-           states: list[tuple[np.ndarray, np.ndarray, float]]
+           states: list[tuple[np.ndarray, np.ndarray, float]], approach_repeat: int = 0
            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Rollout starts where the controller has authority and the closed loop was in its band:
     (point, speed, gear, time weight, handover) tensors, handover the steps driven before the
     driver model takes over (length + 1: it does not within the rollout, which then needs
-    authority over all length + 1 points of its mission)."""
+    authority over all length + 1 points of its mission). A start whose window reaches a
+    handover (an approach to a town or a stop) is there 1 + approach_repeat times."""
     p_all, v_all, g_all, w_all, h_all = [], [], [], [], []
     for off, m, (speeds, gears, w) in zip(r.offsets, missions, states, strict=True):
         eng = r.engaged[off: off + m.num_steps]
@@ -98,6 +99,8 @@ def starts(r: Roads, missions: list[Mission], length: int,
         ok = ((run >= length + 1) | (handed & (run >= 1))) \
             & (speeds >= lo0 - SLACK_KMH * KMH)
         idx = np.flatnonzero(ok)
+        near = r.steps[off + idx].numpy() < r.hi.shape[1]
+        idx = np.concatenate([idx] + [idx[near]] * approach_repeat)
         p_all.append(off + idx)
         v_all.append(speeds[idx])
         g_all.append(gears[idx])

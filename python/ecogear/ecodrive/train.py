@@ -180,7 +180,8 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
     epoch = 0
     for rnd in range(e.rounds):
         states = _closed_loop_states(s, net, train_m, rng)
-        point, v0, gear, time_w, handover = rollouts.starts(rd, train_m, length, states)
+        point, v0, gear, time_w, handover = rollouts.starts(rd, train_m, length, states,
+                                                            e.rollout_approach_repeat)
         batch = min(e.rollout_batch, len(point))  # short roads: one batch of them all
         total, count = 0.0, 0
         for _ in range(per_round):
