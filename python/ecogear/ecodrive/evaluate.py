@@ -36,10 +36,10 @@ from .sim import MissionResult, simulate
 from .tradeoff import at_trip_time
 
 FRONT = ("dp", "nn")  # their energy-time fronts
-# The front's time weights, as factors of the derived one, besides the equal-time search's
-# own runs (which start at BRACKET, so those two come free)
-FRONT_FACTORS = (0.6, 0.8, 1.0, 1.25, 1.6)
 BRACKET = (0.8, 1.25)  # the equal-time search starts within these factors of it
+# The front's time weights, as factors of the derived one, besides the equal-time search's
+# own runs: its bracket's two come free
+FRONT_FACTORS = tuple(sorted((0.6, 1.0, 1.6, *BRACKET)))
 LIMITS = (0.25, 4.0)  # and goes no further than these
 
 
