@@ -7,17 +7,19 @@ import pytest
 import torch
 
 from ecogear.config import load_config
+from ecogear.cycles import load_cycle
 from ecogear.errors import EcogearError
 from ecogear.nn.artifacts import load_model, save_artifacts
 from ecogear.nn.data import problem_windows
 from ecogear.nn.features import window_features
-from ecogear.nn.loss import binary_penalty, relaxed_objective, training_costs
+from ecogear.nn.loss import binary_penalty, relaxed_objective, training_costs, viterbi
 from ecogear.nn.manifest import read_manifest
 from ecogear.nn.model import GearNet
 from ecogear.nn.spec import NetSpec
-from ecogear.nn.train import train
-from ecogear.problem import sequence_objective
+from ecogear.nn.train import _window_epoch, train
+from ecogear.problem import CycleProblem, costs_from, sequence_objective
 from ecogear.solvers.dp import solve_dp
+from ecogear.vehicle import Vehicle
 
 from .conftest import run_cli
 
@@ -81,6 +83,49 @@ def test_loss_equals_dp_objective_for_onehot_dp_solution(nedc_problem, costs):
             lc = relaxed_objective(b.float(), torch.from_numpy(c)[None], g0.float(),
                                    costs.shift_cost_j / 1000.0)
             assert float(lc) * 1000.0 + const == pytest.approx(obj, rel=1e-5, abs=1e-2)
+
+
+def test_the_gear_targets_are_each_windows_exact_mpc():
+    """viterbi() on a window's training costs gives the exact MPC's gears: the objective of
+    solve_dp's sequence, on windows of a 4-gear truck's ARB transient from every gear."""
+    cfg = load_config(preset="truck4")
+    veh, costs = Vehicle(cfg), costs_from(cfg)
+    p = CycleProblem(load_cycle("arb-transient", cfg.problem.dt_s, veh), veh, 8)
+    ws = problem_windows(p, 4)
+    keep = np.flatnonzero(ws.allowed.any(-1).all(-1))[::5]  # some gear drives every step
+    scale = 10_000.0
+    c = training_costs(ws.energy[keep], ws.allowed[keep], scale, 1e9)  # uncapped
+    got = viterbi(torch.from_numpy(c), torch.full((len(keep), 8), costs.shift_cost_j / scale),
+                  torch.eye(4)[torch.from_numpy(ws.gear[keep])]).numpy()
+    assert len(keep) > 400 and len({tuple(g) for g in got}) > 20
+    for w, seq in zip(keep, got, strict=True):
+        _, obj = solve_dp(ws.energy[w], ws.allowed[w], int(ws.gear[w]), costs)
+        mine = sequence_objective(ws.energy[w], seq, int(ws.gear[w]), costs.shift_cost_j)
+        assert mine == pytest.approx(obj, rel=1e-6, abs=1e-3), w
+
+
+def test_the_window_loss_charges_the_gear_targets_cross_entropy():
+    """With training.gear_target_weight the window epoch's loss is the relaxed cost plus the
+    binary penalty minus the weight times the mean log-probability of the target gears."""
+    torch.manual_seed(0)
+    n = 32
+    x, c = torch.randn(n, 18), torch.rand(n, 8, 2)
+    g0 = torch.eye(2)[torch.randint(2, (n,))]
+    best = torch.randint(2, (n, 8))
+    tc = dataclasses.replace(load_config().training, batch_size=n, gear_target_weight=3.0)
+    net = GearNet(SPEC)
+    z = 4.0 * net.logits(x).detach()
+    b = torch.softmax(z, -1)
+    want = (relaxed_objective(b, c, g0, 1.5) + 0.2 * binary_penalty(b)
+            - 3.0 * torch.log_softmax(z, -1).gather(-1, best[..., None])[..., 0].mean(-1))
+    opt = torch.optim.SGD(net.parameters(), lr=0.0)
+    got = _window_epoch(net, opt, x, c, g0, torch.Generator().manual_seed(0), tc, 1.5, 4.0,
+                        0.2, best)
+    assert got == pytest.approx(float(want.mean()), rel=1e-5)
+    plain = _window_epoch(net, opt, x, c, g0, torch.Generator().manual_seed(0), tc, 1.5, 4.0,
+                          0.2)
+    assert plain == pytest.approx(float((want + 3.0 * torch.log_softmax(z, -1).gather(
+        -1, best[..., None])[..., 0].mean(-1)).mean()), rel=1e-5)
 
 
 def test_training_costs_cap_disallowed():

@@ -281,6 +281,11 @@ class TrainingConfig:
     # grows linearly to w_binary over binary_ramp of the window epochs (0: w_binary at once).
     binary_ramp: float = _nonneg(default=0.0)
     binary_start: float = _nonneg(default=0.0)
+    # The window loss's gears also learn by cross-entropy (this weight on its mean over the
+    # steps) towards each window's optimal gears under the same training costs (a Viterbi
+    # pass over them: the window's exact MPC, computed once). 0: the paper's relaxed cost
+    # alone; truck12's preset sets 3 (its ARB transient, docs/training.md).
+    gear_target_weight: float = _nonneg(default=0.0)
 
 
 @dataclass(frozen=True)
@@ -416,7 +421,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                   "max_speed_rpm": 6_000.0, **per_unit_losses(1875.0, 490_000.0)},
         "problem": {"shift_cost_j": 15_000.0},
         "driver": {"speed_limit_kmh": 105.0},
-        "training": {**_TRUCK_TRAINING, "epochs": 50},  # 12x the windows of one gear
+        # 12x the windows of one gear; the gears' cross-entropy towards each window's exact
+        # MPC: over seeds 0-4 the ARB transient's worst seed 1.09 -> 0.23 % above dp
+        "training": {**_TRUCK_TRAINING, "epochs": 50, "gear_target_weight": 3.0},
         "codegen": {"windows": _TRUCK_TRAINING["cycles"]},
         # the gears' cross-entropy in the rollouts too: over seeds 0-2 `regional`'s worst
         # seed 0.63 -> 0.20 % above the receding DP (docs/ecodrive.md)

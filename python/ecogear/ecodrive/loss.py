@@ -22,6 +22,7 @@ import torch
 
 from ..config import Config
 from ..cycles import KMH
+from ..nn.loss import viterbi
 from ..vehicle import Vehicle
 from .features import HOLD_EPS, SLACK_KMH
 
@@ -160,21 +161,7 @@ def best_gears(model: StepModel, w: Weights, v: torch.Tensor, grade: torch.Tenso
     energy, pen, _, _ = model.costs(v[:, :-1], v[:, 1:], grade)
     c = (energy + pen) * mask[..., None] / w.scale_j
     s = w.shift_j * shift / w.scale_j * mask  # (B, K)
-    n, k_steps, g = c.shape
-    cost = c[:, 0] + s[:, :1] * (1.0 - gear0)
-    stay = torch.arange(g).expand(n, g)
-    came: list[torch.Tensor] = []
-    for k in range(1, k_steps):
-        low, arg = cost.min(-1, keepdim=True)
-        switch = low + s[:, k: k + 1] < cost  # cheaper to come from the best gear, shifted
-        came.append(torch.where(switch, arg, stay))
-        cost = torch.where(switch, low + s[:, k: k + 1], cost) + c[:, k]
-    gear = cost.argmin(-1)
-    out = [gear]
-    for prev in reversed(came):
-        gear = prev.gather(1, gear[:, None])[:, 0]
-        out.append(gear)
-    return torch.stack(out[::-1], dim=1)
+    return viterbi(c, s, gear0)
 
 
 def gear_target_loglik(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,

@@ -35,3 +35,24 @@ def training_costs(energy: np.ndarray, allowed: np.ndarray, scale_j: float,
     e = np.where(allowed, energy, np.inf)
     rel = (e - e.min(axis=-1, keepdims=True)) / scale_j
     return np.minimum(np.where(allowed, rel, cap), cap).astype(np.float32)
+
+
+def viterbi(c: torch.Tensor, shift: torch.Tensor, gear0: torch.Tensor) -> torch.Tensor:
+    """The gear sequence (B, N) that minimises sum_k c[:, k, g_k] + shift[:, k] [g_k != g_k-1]
+    from the current gear g_-1 (gear0 one-hot, (B, G)): the exact optimum of a window's
+    integer controls by dynamic programming over the gears; c (B, N, G), shift (B, N)."""
+    n, k_steps, g = c.shape
+    cost = c[:, 0] + shift[:, :1] * (1.0 - gear0)
+    stay = torch.arange(g).expand(n, g)
+    came: list[torch.Tensor] = []
+    for k in range(1, k_steps):
+        low, arg = cost.min(-1, keepdim=True)
+        switch = low + shift[:, k: k + 1] < cost  # cheaper to come from the best gear, shifted
+        came.append(torch.where(switch, arg, stay))
+        cost = torch.where(switch, low + shift[:, k: k + 1], cost) + c[:, k]
+    gear = cost.argmin(-1)
+    out = [gear]
+    for prev in reversed(came):
+        gear = prev.gather(1, gear[:, None])[:, 0]
+        out.append(gear)
+    return torch.stack(out[::-1], dim=1)

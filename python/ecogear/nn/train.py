@@ -29,7 +29,7 @@ from .closed_loop import ClosedLoopScore
 from .controller import NNController
 from .data import WindowSet, refuse_undrivable, training_problems, training_windows
 from .features import window_features
-from .loss import binary_penalty, relaxed_objective, training_costs
+from .loss import binary_penalty, relaxed_objective, training_costs, viterbi
 from .model import GearNet
 from .rollout import RolloutData, rollout_data, rollout_loss
 from .spec import NetSpec
@@ -137,17 +137,24 @@ def _ramp(epoch: int, length: float, start: float) -> float:
 
 def _window_epoch(net: GearNet, opt: torch.optim.Optimizer, x: torch.Tensor, c: torch.Tensor,
                   g0: torch.Tensor, gen: torch.Generator, tc, shift: float, k: float,
-                  w_binary: float) -> float:
-    """One pass over the windows (the paper's loss); the mean loss."""
+                  w_binary: float, best: torch.Tensor | None = None) -> float:
+    """One pass over the windows (the paper's loss, plus the gears' cross-entropy towards
+    `best` with training.gear_target_weight); the mean loss."""
     n = len(x)
     perm = torch.randperm(n, generator=gen)
     xp, cp, gp = x[perm], c[perm], g0[perm]
+    bp = best[perm] if best is not None else None
     total = torch.zeros(())
     for i in range(0, n, tc.batch_size):
         sl = slice(i, i + tc.batch_size)
-        b = net(xp[sl], k)
+        z = k * net.logits(xp[sl])
+        b = torch.softmax(z, dim=-1)
         loss = (tc.w_cost * relaxed_objective(b, cp[sl], gp[sl], shift)
-                + w_binary * binary_penalty(b)).mean()
+                + w_binary * binary_penalty(b))
+        if bp is not None:
+            logp = torch.log_softmax(z, dim=-1).gather(-1, bp[sl][..., None])[..., 0]
+            loss = loss - tc.gear_target_weight * logp.mean(-1)
+        loss = loss.mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -360,6 +367,8 @@ def _train_one(cfg: Config, show_progress: bool, checkpoint: Path | None, resume
             gap, before = float(state["gap"]), float(state["seconds"])
             best = state["best"]
         scale = s.scales["cost_scale_j"]
+        best_gears = (viterbi(s.c, torch.full(s.c.shape[:2], s.shift), s.g0)
+                      if tc.gear_target_weight > 0.0 else None)
         roll = (rollout_data(s.problems, tc.use_grade, tc.rollout_steps, scale,
                              s.scales["cost_cap_j"] / scale) if tc.rollout_epochs else None)
         bar = tqdm(range(start, all_epochs), desc=desc,
@@ -374,7 +383,7 @@ def _train_one(cfg: Config, show_progress: bool, checkpoint: Path | None, resume
                     r = _ramp(epoch, tc.binary_ramp * s.window_epochs, 0.0)
                     w_binary = r * tc.w_binary - (1.0 - r) * tc.binary_start
                     mean_loss = _window_epoch(net, opt, s.x, s.c, s.g0, gen, tc, shift, k,
-                                              w_binary)
+                                              w_binary, best_gears)
                 else:
                     assert roll is not None
                     for group in opt.param_groups:
