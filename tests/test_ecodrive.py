@@ -284,6 +284,32 @@ def test_the_receding_dp_approaches_the_whole_route_dp(truck4):
     assert dp.over_violations == dp.under_violations == 0
 
 
+def test_the_whole_route_dp_follows_its_plan_where_the_band_is_narrower_than_a_cell(
+        truck4, monkeypatch):
+    """In a 71.1 km/h zone (below the band's 72 km/h bottom, off the 0.25 km/h lattice) the
+    band's top and bottom meet on the limit: the plan lies a cell below it, the shield lifts
+    the car onto the band, and the plan still holds (one solve), where it was solved again
+    at every such point."""
+    from ecogear.ecodrive import controllers
+
+    d = np.array([0.0, 2000.0, 2600.0, 5000.0])
+    route = Route("zone", d, np.array([100.0, 71.1, 100.0, 100.0]) * KMH, np.zeros(4),
+                  np.zeros(4), flying=True)
+    m = mission_from_route(route, truck4.cfg, 30.0)
+    hi, lo = band(m.limit[1:], m.set_speed, truck4.cfg.ecodrive, truck4.cfg.driver.decel_mps2)
+    lat = lattice_for(truck4.cfg, truck4.model)
+    narrow = (lat.floor_index(hi) < lat.ceil_index(lo)) & (hi >= 50 * KMH)
+    assert narrow.sum() >= 3  # the case this test is about
+    solves = []
+    real = controllers.solve
+    monkeypatch.setattr(controllers, "solve", lambda *a, **k: solves.append(1) or real(*a, **k))
+    lam = steady_time_weight(truck4.model, 80 * KMH)
+    r = simulate(m, RouteDPController(truck4.cfg, truck4.model, lam), truck4.cfg, truck4.model,
+                 truck4.driver())
+    assert len(solves) == 1
+    assert r.over_violations == r.under_violations == 0
+
+
 @pytest.mark.slow  # Ipopt and Bonmin solves: 4 s
 def test_continuous_speeds_improve_the_dp_window_by_little_and_bonmin_no_further(truck4):
     """The speed lattice's error, window by window on ±3 % hills: Ipopt moving the DP plan's
