@@ -96,7 +96,8 @@ class DPController:
 class RouteDPController(DPController):
     """The DP over the whole stretch ahead that the controller has authority over, with the
     whole route known (its limits' braking envelope from the full route): planned when the
-    controller takes over and followed while the car keeps to the plan."""
+    controller takes over and followed while the car keeps to the plan (where the band is
+    narrower than a lattice cell, the plan there is the band's bottom)."""
 
     name = "dp-route"
 
