@@ -127,11 +127,11 @@ class RouteDPController(DPController):
         if not p.feasible:
             self._plan = None
             return self.fallback(obs)
-        # Where the band is narrower than a lattice cell (its top and bottom meet on the
-        # braking envelope to a lower limit), the plan lies up to a cell below it and the
-        # shield lifts the car to the band's bottom: the plan means that speed, and says so,
-        # so that it is followed there instead of solved again (truck12's longhaul-hills: 74
-        # solves of the whole stretch a run, 20 s).
+        # Where the band is narrower than a lattice cell (a limit below the band's bottom
+        # and off the lattice: top and bottom are that limit), the plan lies up to a cell
+        # below it and the shield lifts the car to the band's bottom: the plan means that
+        # speed, and says so, so that it is followed there instead of solved again
+        # (truck12's longhaul-hills: 74 solves of the whole stretch a run, 20 s).
         low = lo[:n]
         under = (p.speeds[1:] < low) & (low - p.speeds[1:] < self.tables.lattice.step)
         if under.any():

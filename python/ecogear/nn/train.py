@@ -194,6 +194,8 @@ class _Setup:
     x: torch.Tensor
     c: torch.Tensor
     g0: torch.Tensor
+    # each window's exact MPC gears under the training costs (with gear_target_weight)
+    targets: torch.Tensor | None
     net: GearNet
     opt: torch.optim.Optimizer
     shift: float
@@ -226,6 +228,9 @@ def _setup(cfg: Config) -> _Setup:
     ws, dropped = training_windows(problems, vehicle.num_gears)
     scales = cost_scales(cfg, ws)
     x, c, g0 = _tensors(ws, spec, scales)
+    shift = costs.shift_cost_j / scales["cost_scale_j"]
+    targets = (viterbi(c, torch.full(c.shape[:2], shift), g0)
+               if tc.gear_target_weight > 0.0 else None)
     net = GearNet(spec)
     net.in_mean.copy_(x.mean(0))
     net.in_std.copy_(x.std(0).clamp_min(1e-3))
@@ -239,9 +244,9 @@ def _setup(cfg: Config) -> _Setup:
     window_epochs = -(-tc.epochs // reps)
     return _Setup(
         vehicle=vehicle, costs=costs, spec=spec, preview=preview, reps=reps,
-        problems=problems, x=x, c=c, g0=g0, net=net,
+        problems=problems, x=x, c=c, g0=g0, targets=targets, net=net,
         opt=torch.optim.Adam(net.parameters(), lr=tc.learning_rate),
-        shift=costs.shift_cost_j / scales["cost_scale_j"], scales=scales, dropped=dropped,
+        shift=shift, scales=scales, dropped=dropped,
         val=val,
         dp_obj=simulate(val_true, DPController(costs), costs).objective_j,
         gen=torch.Generator().manual_seed(tc.seed), window_epochs=window_epochs,
@@ -367,8 +372,6 @@ def _train_one(cfg: Config, show_progress: bool, checkpoint: Path | None, resume
             gap, before = float(state["gap"]), float(state["seconds"])
             best = state["best"]
         scale = s.scales["cost_scale_j"]
-        best_gears = (viterbi(s.c, torch.full(s.c.shape[:2], s.shift), s.g0)
-                      if tc.gear_target_weight > 0.0 else None)
         roll = (rollout_data(s.problems, tc.use_grade, tc.rollout_steps, scale,
                              s.scales["cost_cap_j"] / scale) if tc.rollout_epochs else None)
         bar = tqdm(range(start, all_epochs), desc=desc,
@@ -383,7 +386,7 @@ def _train_one(cfg: Config, show_progress: bool, checkpoint: Path | None, resume
                     r = _ramp(epoch, tc.binary_ramp * s.window_epochs, 0.0)
                     w_binary = r * tc.w_binary - (1.0 - r) * tc.binary_start
                     mean_loss = _window_epoch(net, opt, s.x, s.c, s.g0, gen, tc, shift, k,
-                                              w_binary, best_gears)
+                                              w_binary, s.targets)
                 else:
                     assert roll is not None
                     for group in opt.param_groups:
