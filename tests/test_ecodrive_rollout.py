@@ -191,3 +191,26 @@ def test_a_rollout_that_reaches_a_stop_ends_there(setup):
                                       torch.tensor([time_w]), g_was, torch.zeros(1)))
         want.append(cost)
     assert got[30] == pytest.approx(float(np.mean(want)), rel=1e-4)
+
+
+@pytest.mark.slow
+def test_the_kept_snapshot_is_the_best_scored_within_rounds_too(setup):
+    """With rollout_score_every, snapshots within a round are scored as its end is, and
+    the snapshot kept is the best of every score of either phase."""
+    from ecogear.ecodrive.train import train
+
+    s0, _, _ = setup
+    e = dataclasses.replace(
+        s0.cfg.ecodrive, epochs=2, rounds=2, synthetic_routes=2, synthetic_length_m=3000.0,
+        validation_routes=1, windows_per_point=1, rollout_epochs=6, rollout_steps=5,
+        rollout_score_every=1, compile_loss=False, training_routes=())
+    s = dataclasses.replace(s0, cfg=dataclasses.replace(s0.cfg, ecodrive=e))
+    m = train(s, show_progress=False).metrics
+    rollout_scores = m["rollout_scores"]
+    assert [r["epoch"] for r in rollout_scores] == [1, 2, 3, 4, 5, 6]
+    assert [r["epoch"] for r in m["sequence_rounds"]] == [3, 6]
+    every = [(r["gap_pct"], "rollout", r["epoch"]) for r in rollout_scores]
+    every += [(float(np.mean(r["gaps_pct"])), "window", r["epoch"]) for r in m["round_scores"]]
+    best = min(every)
+    assert (m["selected_score_pct"], m["selected_phase"], m["selected_epoch"]) == best
+    assert len({r["gap_pct"] for r in rollout_scores}) == 6  # the network moved each epoch

@@ -179,7 +179,11 @@ class EcoDriveConfig:
     # the gears' cross-entropy (as gear_target_weight) on the rollouts' terminal plan too;
     # off by default (truck4 has not been measured with it), truck12's preset sets 100
     rollout_gear_target_weight: float = _nonneg(default=0.0)
-    # torch.compile the relaxed cost (4x faster per batch after a minute of compiling)
+    # the rollouts' snapshot is also scored (closed loop on the validation roads, as at each
+    # round's end) every this many rollout epochs within a round (0: at round ends only)
+    rollout_score_every: int = _nonneg(default=3)
+    # torch.compile the relaxed cost (4x faster per batch after a minute of compiling) and
+    # the rollouts' step and terminal plan (2.3x faster per batch)
     compile_loss: bool = True
     # The routes the network trains on (besides its synthetic hills) and is evaluated on
     # (epa65-return, longhaul-hills and longhaul-traffic it never sees).

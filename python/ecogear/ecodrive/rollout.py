@@ -117,62 +117,95 @@ def starts(r: Roads, missions: list[Mission], length: int,
 def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: torch.Tensor,
                  v: torch.Tensor, gear: torch.Tensor, time_w: torch.Tensor, length: int,
                  k: float, w_binary: float, trace: list[torch.Tensor] | None = None,
-                 w_gear: float = 0.0, handover: torch.Tensor | None = None) -> torch.Tensor:
+                 w_gear: float = 0.0, handover: torch.Tensor | None = None,
+                 compiled: bool = False) -> torch.Tensor:
     """Mean over the batch of `length` closed-loop steps plus the terminal window's relaxed
     cost (and w_gear times its gears' cross-entropy, as the window loss has), scaled as the
     window loss; a rollout whose `handover` (starts()) is within `length` steps drives that
     many and books -κ times the kinetic energy it hands over instead of the terminal window
-    (after it its speed and gear stay); `trace` collects each step's (speed reached, gear)."""
+    (after it its speed and gear stay); `trace` collects each step's (speed reached, gear);
+    `compiled`: each step and the terminal plan through torch.compile (training's
+    ecodrive.compile_loss; the same loss to float rounding, 2.3x faster a batch)."""
     g_count = net.spec.num_gears
     g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
     tw = (time_w / TIME_UNIT_W)[:, None]
-    two_ds = 2.0 * model.step_m
     if handover is None:
         handover = torch.full_like(point, length + 1)
     # the start's kinetic energy (the window loss adds it too: a constant)
     total = w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
-    ones, zero = torch.ones(len(v), 1), torch.zeros(len(v))
-    for t in range(length + 1):
+    drive = _drive_compiled if compiled else _drive
+    for t in range(length):
         alive = t < handover
         # a handed-over rollout reads its last point with authority again (finite, unused)
         p = point + torch.clamp(handover - 1, max=t)
         x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
-        out = net.outputs(x)
-        hi, lo = r.hi[p], r.lo[p]
-        if t == length:  # the window after the last step, as the MPC would plan it
-            n = r.steps[p]
-            mask = (torch.arange(hi.shape[1])[None] < n[:, None]).to(torch.float32)
-            tail, b = plan_cost(model, w, out, v, r.grade[p], hi, lo, mask, n, time_w, g, k)
-            tail = tail + w_binary * binary_penalty(b)
-            if w_gear > 0.0:
-                tail = tail - gear_target_loglik(model, w, out, v, r.grade[p], hi, lo, mask,
-                                                 g, k, w_gear)
-            handed = -w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
-            return (total + torch.where(alive, tail, handed)).mean()
-        first = out[:, 0]
-        v1 = band_speed(first[:, g_count], hi[:, 0], lo[:, 0], v)
-        # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the
-        # band's top again (a limit beats comfort braking); clamped above 0 before the root,
-        # whose gradient at 0 is infinite (and 0 * inf is NaN)
-        v1 = torch.minimum(torch.maximum(v1, lo[:, 0]), hi[:, 0])
-        c_lo = torch.sqrt(torch.clamp(v * v - two_ds * model.decel_max, min=1e-6))
-        c_hi = torch.sqrt(v * v + two_ds * model.accel_max)
-        v1 = torch.minimum(torch.minimum(torch.maximum(v1, c_lo), c_hi), hi[:, 0])
-        # the shield's gear: the asked one if it can drive the step, else the best-scoring
-        # one that can (if none can, the asked one, and the envelope's penalty moves the
-        # speed)
-        logits = first[:, :g_count].detach()
-        _, pen, _, _ = model.costs(v.detach(), v1.detach(), r.grade[p, 0])
-        can = pen <= 0.0
-        can = can | ~can.any(-1, keepdim=True)
-        gear = torch.where(can, logits, -torch.inf).argmax(-1)
+        step, v1, hard, gear_t = drive(model, w, net.first_outputs(x), v, g, r.grade[p, 0],
+                                       r.hi[p, 0], r.lo[p, 0], time_w)
         if trace is not None:
-            trace.append(torch.stack([v1.detach(), gear.to(v1.dtype)], dim=1) * alive[:, None])
-        hard = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
-        # the step as a one-step window ending nowhere (no terminal value): energy in the
-        # driven gear, λ Δt, the band's and comfort's penalties, the shift from g
-        step = window_cost(model, w, hard[:, None], torch.stack([v, v1], dim=1),
-                           r.grade[p, :1], lo[:, :1], ones, time_w, g, zero)
+            trace.append(torch.stack([v1.detach(), gear_t.to(v1.dtype)], dim=1)
+                         * alive[:, None])
         total = total + alive * step
         g, v = torch.where(alive[:, None], hard, g), torch.where(alive, v1, v)
-    raise AssertionError("unreachable")
+    # the window after the last step, as the MPC would plan it
+    alive = length < handover
+    p = point + torch.clamp(handover - 1, max=length)
+    x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
+    tail = (_terminal_compiled if compiled else _terminal)(
+        model, w, net.outputs(x), v, g, r.grade[p], r.hi[p], r.lo[p], r.steps[p], time_w, k,
+        w_binary, w_gear)
+    handed = -w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
+    return (total + torch.where(alive, tail, handed)).mean()
+
+
+def _terminal(model: StepModel, w: Weights, out: torch.Tensor, v: torch.Tensor,
+              g: torch.Tensor, grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
+              n: torch.Tensor, time_w: torch.Tensor, k: float, w_binary: float,
+              w_gear: float) -> torch.Tensor:
+    """The terminal cost (B,): the relaxed plan of the window after the last step (n its
+    steps with authority) and its binary penalty, less w_gear times its gears' target
+    log-likelihood."""
+    mask = (torch.arange(hi.shape[1])[None] < n[:, None]).to(torch.float32)
+    tail, b = plan_cost(model, w, out, v, grade, hi, lo, mask, n, time_w, g, k)
+    tail = tail + w_binary * binary_penalty(b)
+    if w_gear > 0.0:
+        tail = tail - gear_target_loglik(model, w, out, v, grade, hi, lo, mask, g, k, w_gear)
+    return tail
+
+
+def _drive(model: StepModel, w: Weights, first: torch.Tensor, v: torch.Tensor,
+           g: torch.Tensor, grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
+           time_w: torch.Tensor
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One closed-loop step from speed v (B,) in gear g (B, G one-hot) on the first step's
+    outputs (B, G + 1): (its cost / scale, the speed reached, the driven gear one-hot and
+    index)."""
+    g_count = g.shape[-1]
+    v1 = band_speed(first[:, g_count], hi, lo, v)
+    # the shield (ecogear.ecodrive.sim.shield): the band, the comfort limits, then the
+    # band's top again (a limit beats comfort braking); clamped above 0 before the root,
+    # whose gradient at 0 is infinite (and 0 * inf is NaN)
+    two_ds = 2.0 * model.step_m
+    v1 = torch.minimum(torch.maximum(v1, lo), hi)
+    c_lo = torch.sqrt(torch.clamp(v * v - two_ds * model.decel_max, min=1e-6))
+    c_hi = torch.sqrt(v * v + two_ds * model.accel_max)
+    v1 = torch.minimum(torch.minimum(torch.maximum(v1, c_lo), c_hi), hi)
+    # the shield's gear: the asked one if it can drive the step, else the best-scoring
+    # one that can (if none can, the asked one, and the envelope's penalty moves the
+    # speed)
+    logits = first[:, :g_count].detach()
+    _, pen, _, _ = model.costs(v.detach(), v1.detach(), grade)
+    can = pen <= 0.0
+    can = can | ~can.any(-1, keepdim=True)
+    gear = torch.where(can, logits, -torch.inf).argmax(-1)
+    hard = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
+    # the step as a one-step window ending nowhere (no terminal value): energy in the
+    # driven gear, λ Δt, the band's and comfort's penalties, the shift from g
+    step = window_cost(model, w, hard[:, None], torch.stack([v, v1], dim=1), grade[:, None],
+                       lo[:, None], torch.ones_like(v)[:, None], time_w, g,
+                       torch.zeros_like(v))
+    return step, v1, hard, gear
+
+
+# fused by torch.compile (one graph per batch shape: the batches have one size)
+_drive_compiled = torch.compile(_drive, dynamic=False)
+_terminal_compiled = torch.compile(_terminal, dynamic=False)

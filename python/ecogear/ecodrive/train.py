@@ -167,11 +167,14 @@ def _closed_loop_states(s: EcoSetup, net: GearNet, missions: list[Mission],
 def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
                        train_m: list[Mission], scorer: _Scorer, rng: np.random.Generator,
                        gen: torch.Generator, best: dict[str, Any], log: list[dict[str, Any]],
-                       show_progress: bool, t0: float) -> dict[str, Any]:
+                       scores: list[dict[str, Any]], show_progress: bool, t0: float
+                       ) -> dict[str, Any]:
     """ecodrive.rollout_epochs of closed-loop rollouts (ecogear.ecodrive.rollout) from the
     selected snapshot, in ecodrive.rounds rounds, each from the states the network's closed
-    loop drives into at that point; every round is scored as the window rounds are, and the
-    best snapshot of either phase is kept."""
+    loop drives into at that point; every round's end, and every rollout_score_every epochs
+    within a round, is scored as the window rounds are (into `scores`), and the best
+    snapshot of either phase is kept: the rollouts' closed-loop gap moves by a few tenths
+    from one epoch to the next."""
     tc, e = s.cfg.training, s.cfg.ecodrive
     length = e.rollout_steps
     rd = rollouts.roads(s, train_m)
@@ -192,11 +195,18 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
                           rollouts.rollout_loss(
                               net, model, w, rd, p[idx], v[idx], g[idx], tw[idx], length,
                               net.spec.softargmax_k, tc.w_binary,
-                              w_gear=e.rollout_gear_target_weight, handover=h[idx]))
+                              w_gear=e.rollout_gear_target_weight, handover=h[idx],
+                              compiled=e.compile_loss))
             total, count = total + t, count + c
             epoch += 1
+            if e.rollout_score_every and epoch % e.rollout_score_every == 0 \
+                    and epoch % per_round:  # a round's end is scored below
+                score = float(np.mean(scorer.gaps(net)))
+                scores.append({"epoch": epoch, "gap_pct": score})
+                best = _kept(best, score, epoch, "rollout", net)
         gaps = scorer.gaps(net)
         score = float(np.mean(gaps))
+        scores.append({"epoch": epoch, "gap_pct": score})
         log.append({"epoch": epoch, "starts": len(point), "loss": total / max(count, 1),
                     "gaps_pct": gaps})
         if show_progress:
@@ -281,9 +291,10 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
             best = _kept(best, score, epoch, "window", net)
         net.load_state_dict(best["net"])
         sequences: list[dict[str, Any]] = []
+        rollout_scores: list[dict[str, Any]] = []
         if e.rollout_epochs:
             best = _sequence_training(s, net, model, w, train_m, scorer, rng, gen, best,
-                                      sequences, show_progress, t0)
+                                      sequences, rollout_scores, show_progress, t0)
             net.load_state_dict(best["net"])
         net.eval()
         return TrainResult(net, {
@@ -291,7 +302,8 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
             "final_loss": history[-1], "loss_history": history,
             "selected_epoch": best["epoch"], "selected_phase": best["phase"],
             "selected_score_pct": best["score"],
-            "round_scores": scores, "sequence_rounds": sequences, "cost_scale_j": scale,
+            "round_scores": scores, "sequence_rounds": sequences,
+            "rollout_scores": rollout_scores, "cost_scale_j": scale,
             "validation_routes": [m.name for m in val_m],
             "time_weight_w": s.time_weight, "eco_map": dataclasses.asdict(s.eco_map),
             "motor_fit": s.vehicle.motor.poly.fit_report(),

@@ -36,6 +36,14 @@ class GearNet(nn.Module):
         z = self.mlp((x - self.in_mean) / self.in_std)
         return z.reshape(-1, self.spec.horizon, self.spec.outputs_per_step)
 
+    def first_outputs(self, x: torch.Tensor) -> torch.Tensor:
+        """The first step's outputs only, (batch, G + continuous): outputs(x)[:, 0] without
+        the other steps' rows of the last layer (a closed loop drives only the first)."""
+        h = self.mlp[:-1]((x - self.in_mean) / self.in_std)
+        last = self.mlp[-1]
+        n = self.spec.outputs_per_step
+        return torch.nn.functional.linear(h, last.weight[:n], last.bias[:n])
+
     def logits(self, x: torch.Tensor) -> torch.Tensor:
         """z: (batch, N, G)."""
         return self.outputs(x)[..., : self.spec.num_gears]
