@@ -134,11 +134,16 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     # the start's kinetic energy (the window loss adds it too: a constant)
     total = w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
     drive = _drive_compiled if compiled else _drive
+
+    def at(t: int, v: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Step t's points and network inputs from speed v in gear g; a handed-over
+        rollout reads its last point with authority again (finite, unused)."""
+        p = point + torch.clamp(handover - 1, max=t)
+        return p, torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
+
     for t in range(length):
         alive = t < handover
-        # a handed-over rollout reads its last point with authority again (finite, unused)
-        p = point + torch.clamp(handover - 1, max=t)
-        x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
+        p, x = at(t, v, g)
         step, v1, hard, gear_t = drive(model, w, net.first_outputs(x), v, g, r.grade[p, 0],
                                        r.hi[p, 0], r.lo[p, 0], time_w)
         if trace is not None:
@@ -148,8 +153,7 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
         g, v = torch.where(alive[:, None], hard, g), torch.where(alive, v1, v)
     # the window after the last step, as the MPC would plan it
     alive = length < handover
-    p = point + torch.clamp(handover - 1, max=length)
-    x = torch.cat([r.grade[p], r.hi[p], v[:, None], r.v_set[p, None], tw, g], dim=1)
+    p, x = at(length, v, g)
     tail = (_terminal_compiled if compiled else _terminal)(
         model, w, net.outputs(x), v, g, r.grade[p], r.hi[p], r.lo[p], r.steps[p], time_w, k,
         w_binary, w_gear)

@@ -187,6 +187,7 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
                                                             e.rollout_approach_repeat)
         batch = min(e.rollout_batch, len(point))  # short roads: one batch of them all
         total, count = 0.0, 0
+        round_end = min((rnd + 1) * per_round, e.rollout_epochs)  # scored below
         for _ in range(per_round):
             if epoch >= e.rollout_epochs or not batch:  # no road is a rollout long
                 break
@@ -200,7 +201,7 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
             total, count = total + t, count + c
             epoch += 1
             if e.rollout_score_every and epoch % e.rollout_score_every == 0 \
-                    and epoch % per_round:  # a round's end is scored below
+                    and epoch < round_end:
                 score = float(np.mean(scorer.gaps(net)))
                 scores.append({"epoch": epoch, "gap_pct": score})
                 best = _kept(best, score, epoch, "rollout", net)
