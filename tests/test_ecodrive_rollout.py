@@ -67,17 +67,17 @@ def test_a_rollout_of_no_steps_is_the_window_loss(setup, w_gear):
     gears = rng.integers(0, s.vehicle.num_gears, len(pts))
     ws = make_windows(s, [mission], [pts], rng, [(speeds, gears, 9.0e4)])
     assert len(ws) == len(pts)
-    bt = _Batch(ws, s.vehicle.num_gears)
+    bt = _Batch.of_windows(ws, s.vehicle.num_gears)
     k, w_bin = torch.tensor(10.0), torch.tensor(0.2)
     idx = torch.arange(len(pts))
     with torch.no_grad():
-        window = _loss(net, model, w, bt, idx, k, w_bin, torch.tensor(1.0), w_gear)
+        window = _loss(net, model, w, bt.take(idx), k, w_bin, torch.tensor(1.0), w_gear)
         rd = rollout.roads(s, [mission])
         roll = rollout.rollout_loss(net, model, w, rd, torch.from_numpy(pts),
                                     torch.from_numpy(speeds.astype(np.float32)),
                                     torch.from_numpy(gears), torch.full((len(pts),), 9.0e4),
                                     0, 10.0, 0.2, w_gear=w_gear)
-        plain = _loss(net, model, w, bt, idx, k, w_bin, torch.tensor(1.0))
+        plain = _loss(net, model, w, bt.take(idx), k, w_bin, torch.tensor(1.0))
     assert float(roll) == pytest.approx(float(window), rel=1e-5)
     if w_gear:  # the random network's gears are not the windows' best
         assert float(window) > float(plain) + 1.0
@@ -214,3 +214,40 @@ def test_the_kept_snapshot_is_the_best_scored_within_rounds_too(setup):
     best = min(every)
     assert (m["selected_score_pct"], m["selected_phase"], m["selected_epoch"]) == best
     assert len({r["gap_pct"] for r in rollout_scores}) == 6  # the network moved each epoch
+
+
+@pytest.mark.slow
+def test_each_compiled_function_is_compiled_once_as_the_windows_grow(setup, monkeypatch):
+    """The window set grows every round and the rollouts' first step has a speed without a
+    gradient; neither may compile a graph again (dynamic=False compiles one per shape and
+    grad mode, ~30 s each from a cold cache). Counted by a backend that runs the traced
+    graph as it is."""
+    from collections import Counter
+
+    from ecogear.ecodrive import train as train_mod
+
+    graphs: Counter[str] = Counter()
+    real_compile = torch.compile
+
+    def counting(name):
+        def backend(gm, example_inputs):
+            graphs[name] += 1
+            return gm.forward
+        return backend
+
+    monkeypatch.setattr(torch, "compile", lambda f, **kw: real_compile(
+        f, backend=counting(f.__name__), **kw))
+    monkeypatch.setattr(rollout, "_drive_compiled", torch.compile(rollout._drive,
+                                                                  dynamic=False))
+    monkeypatch.setattr(rollout, "_terminal_compiled", torch.compile(rollout._terminal,
+                                                                     dynamic=False))
+    s0, _, _ = setup
+    e = dataclasses.replace(
+        s0.cfg.ecodrive, epochs=2, rounds=2, synthetic_routes=2, synthetic_length_m=3000.0,
+        validation_routes=1, windows_per_point=1, batch_size=32, rollout_epochs=2,
+        rollout_steps=3, rollout_batch=32, rollout_score_every=0, compile_loss=True,
+        training_routes=())
+    s = dataclasses.replace(s0, cfg=dataclasses.replace(s0.cfg, ecodrive=e))
+    m = train_mod.train(s, show_progress=False).metrics
+    assert m["round_scores"][0]["windows"] < m["round_scores"][1]["windows"]
+    assert graphs == {"_loss": 1, "_drive": 1, "_terminal": 1}

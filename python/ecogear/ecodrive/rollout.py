@@ -134,6 +134,10 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     # the start's kinetic energy (the window loss adds it too: a constant)
     total = w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
     drive = _drive_compiled if compiled else _drive
+    if compiled and torch.is_grad_enabled():
+        # every step's speed then carries a gradient, the first's into this leaf (unused):
+        # one compiled graph of the step instead of two (~10 s each, cold)
+        v = v.detach().requires_grad_()
 
     def at(t: int, v: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Step t's points and network inputs from speed v in gear g; a handed-over

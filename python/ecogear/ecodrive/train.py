@@ -55,43 +55,57 @@ class TrainResult:
     metrics: dict[str, Any]
 
 
+@dataclass(frozen=True)
 class _Batch:
-    """A WindowSet as tensors."""
+    """Windows as tensors: a whole WindowSet (of_windows) or a batch's rows of one (take)."""
 
-    def __init__(self, ws: WindowSet, num_gears: int) -> None:
-        self.x = torch.from_numpy(ws.x)
-        self.grade = torch.from_numpy(ws.grade.astype(np.float32))
-        self.hi = torch.from_numpy(ws.hi.astype(np.float32))
-        self.lo = torch.from_numpy(ws.lo.astype(np.float32))
+    x: torch.Tensor
+    grade: torch.Tensor
+    hi: torch.Tensor
+    lo: torch.Tensor
+    mask: torch.Tensor  # the steps with authority
+    last: torch.Tensor  # v index of the last step
+    v0: torch.Tensor
+    time_w: torch.Tensor
+    gear0: torch.Tensor  # one-hot
+
+    @classmethod
+    def of_windows(cls, ws: WindowSet, num_gears: int) -> _Batch:
         k = ws.hi.shape[1]
-        self.mask = torch.from_numpy((np.arange(k)[None] < ws.steps[:, None]).astype(
-            np.float32))
-        self.last = torch.from_numpy(ws.steps.astype(np.int64))  # v index of the last step
-        self.v0 = torch.from_numpy(ws.v0.astype(np.float32))
-        self.time_w = torch.from_numpy(ws.time_w.astype(np.float32))
-        self.gear0 = torch.eye(num_gears)[torch.from_numpy(ws.gear.astype(np.int64))]
+        mask = (np.arange(k)[None] < ws.steps[:, None]).astype(np.float32)
+        return cls(torch.from_numpy(ws.x), torch.from_numpy(ws.grade.astype(np.float32)),
+                   torch.from_numpy(ws.hi.astype(np.float32)),
+                   torch.from_numpy(ws.lo.astype(np.float32)), torch.from_numpy(mask),
+                   torch.from_numpy(ws.steps.astype(np.int64)),
+                   torch.from_numpy(ws.v0.astype(np.float32)),
+                   torch.from_numpy(ws.time_w.astype(np.float32)),
+                   torch.eye(num_gears)[torch.from_numpy(ws.gear.astype(np.int64))])
+
+    def take(self, idx: torch.Tensor) -> _Batch:
+        """The rows idx. Gathered before the compiled loss, so that its shapes are the
+        batch's, not the window set's: the set grows every round, and a graph compiled for
+        one size (dynamic=False) would be compiled again for each (~30 s cold, each)."""
+        return _Batch(*(getattr(self, f.name)[idx] for f in dataclasses.fields(self)))
 
     def __len__(self) -> int:
         return len(self.x)
 
 
-def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, idx: torch.Tensor,
-          k: torch.Tensor, w_binary: torch.Tensor, shift: torch.Tensor,
-          w_gear: float = 0.0) -> torch.Tensor:
-    """The mean relaxed cost of a batch (k, w_binary and the shift cost's factor: 0-d
-    tensors, so that annealing them does not recompile the compiled loss), plus w_gear
+def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, k: torch.Tensor,
+          w_binary: torch.Tensor, shift: torch.Tensor, w_gear: float = 0.0) -> torch.Tensor:
+    """The mean relaxed cost of a batch's windows (k, w_binary and the shift cost's factor:
+    0-d tensors, so that annealing them does not recompile the compiled loss), plus w_gear
     times the cross-entropy of the gears towards the window's best gears at the plan's own
     speeds (ecogear.ecodrive.loss.best_gears)."""
-    out = net.outputs(bt.x[idx])
-    grade, hi, lo, mask = bt.grade[idx], bt.hi[idx], bt.lo[idx], bt.mask[idx]
-    cost, b = plan_cost(model, w, out, bt.v0[idx], grade, hi, lo, mask, bt.last[idx],
-                        bt.time_w[idx], bt.gear0[idx], k, shift)
+    out = net.outputs(bt.x)
+    cost, b = plan_cost(model, w, out, bt.v0, bt.grade, bt.hi, bt.lo, bt.mask, bt.last,
+                        bt.time_w, bt.gear0, k, shift)
     # the kinetic energy the window starts with is a constant: taken out for readable losses
-    ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0[idx] ** 2 / w.scale_j
+    ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0 ** 2 / w.scale_j
     loss = cost + ke0 + w_binary * binary_penalty(b)
     if w_gear > 0.0:
-        loss = loss - gear_target_loglik(model, w, out, bt.v0[idx], grade, hi, lo, mask,
-                                         bt.gear0[idx], k, w_gear, shift)
+        loss = loss - gear_target_loglik(model, w, out, bt.v0, bt.grade, bt.hi, bt.lo,
+                                         bt.mask, bt.gear0, k, w_gear, shift)
     return loss.mean()
 
 
@@ -251,7 +265,7 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
         scorer = _Scorer(s, val_m)
         opt = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
         # the relaxed cost is a few hundred elementwise tensor operations: compiled, they are
-        # fused (4x faster here); batches all have one size, so it compiles once
+        # fused (4x faster here); it takes batches of one size, so it compiles once
         loss_fn = torch.compile(_loss, dynamic=False) if e.compile_loss else _loss
         epochs = e.epochs
         rounds = e.rounds
@@ -264,7 +278,7 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                 states = _closed_loop_states(s, net, train_m, rng)
                 pts = [np.arange(m.num_steps) for m in train_m]
                 data = concat([data, make_windows(s, train_m, pts, rng, states)])
-            bt = _Batch(data, g)
+            bt = _Batch.of_windows(data, g)
             for _ in range(per_round):
                 if epoch >= epochs:
                     break
@@ -279,7 +293,7 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                 total, count = _epoch(
                     opt, len(bt), e.batch_size, gen,
                     lambda idx, bt=bt, kt=kt, wbt=wbt, sht=sht: loss_fn(
-                        net, model, w, bt, idx, kt, wbt, sht, e.gear_target_weight))
+                        net, model, w, bt.take(idx), kt, wbt, sht, e.gear_target_weight))
                 history.append(total / max(count, 1))
                 epoch += 1
             gaps = scorer.gaps(net)
