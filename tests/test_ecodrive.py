@@ -521,6 +521,11 @@ def test_a_bad_eco_drive_config_is_one_line():
     bad = dataclasses.replace(cfg, ecodrive=dataclasses.replace(cfg.ecodrive, horizon_m=1234.0))
     with pytest.raises(EcogearError, match="ecodrive.horizon_m: must be 2 to 64 whole steps"):
         _validate(bad, "t.toml")
+    bad = dataclasses.replace(cfg, ecodrive=dataclasses.replace(cfg.ecodrive,
+                                                                rollout_ema_decay=1.0))
+    with pytest.raises(EcogearError, match=r"^t.toml: ecodrive.rollout_ema_decay: must be "
+                                           r"below 1 \(0: no average\), got 1$"):
+        _validate(bad, "t.toml")
     # a dwell is refused, not silently ignored (the eco-drive problem has none yet)
     bad = dataclasses.replace(cfg, problem=dataclasses.replace(cfg.problem, min_dwell_s=3.0))
     with pytest.raises(EcogearError, match=r"^t.toml: problem.min_dwell_s: the eco-drive "

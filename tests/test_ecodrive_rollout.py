@@ -251,3 +251,59 @@ def test_each_compiled_function_is_compiled_once_as_the_windows_grow(setup, monk
     m = train_mod.train(s, show_progress=False).metrics
     assert m["round_scores"][0]["windows"] < m["round_scores"][1]["windows"]
     assert graphs == {"_loss": 1, "_drive": 1, "_terminal": 1}
+
+
+@pytest.mark.parametrize("asked", ["cheapest", "other"])
+def test_the_driven_steps_gears_learn_the_best_gears_of_the_speeds_driven(setup, asked):
+    """Holding 80 km/h on a flat road from its cheapest gear, the best gears of the speeds
+    driven are that gear at every step, whichever gear the network asks for and drives: the
+    term rollout_step_gear_weight adds is that weight times the cross-entropy of the first
+    step's gear towards it."""
+    s, _, _ = setup
+    model, w = _model(s)
+    d = np.arange(0.0, 4001.0, 250.0)
+    route = Route("flat", d, np.full(len(d), 90.0 * KMH), np.zeros(len(d)), np.zeros(len(d)),
+                  flying=True)
+    mission = mission_from_route(route, s.cfg, s.vehicle.top_speed_mps)
+    v0 = torch.full((3,), 80.0 * KMH)
+    energy, pen, _, _ = model.costs(v0[:1], v0[:1], torch.zeros(1))
+    best = int(torch.where(pen[0] > 0, torch.inf, energy[0]).argmin())
+    g_count = s.vehicle.num_gears
+    ask = best if asked == "cheapest" else (best + g_count - 1) % g_count
+    net = GearNet(spec_for(s.cfg, g_count))
+    with torch.no_grad():  # u = 0 holds the speed now; the gears' logits: `ask` by 2
+        net.mlp[-1].weight.zero_()
+        net.mlp[-1].bias.zero_()
+        net.mlp[-1].bias[ask] = 2.0
+    rd = rollout.roads(s, [mission])
+    args = (net, model, w, rd, torch.tensor([0, 10, 20]), v0, torch.full((3,), best),
+            torch.full((3,), 9.0e4), 5, 10.0, 0.2)
+    with torch.no_grad():
+        trace: list[torch.Tensor] = []
+        plain = rollout.rollout_loss(*args, trace=trace)
+        weighted = rollout.rollout_loss(*args, w_step_gear=7.0)
+    driven = torch.stack(trace, dim=1)
+    assert torch.allclose(driven[..., 0], v0[:, None])  # held
+    assert bool((driven[..., 1] == ask).all())  # and driven in the asked gear
+    logp = torch.log_softmax(10.0 * net.mlp[-1].bias[:g_count], dim=-1)[best]
+    assert float(weighted - plain) == pytest.approx(-7.0 * float(logp), rel=1e-4)
+
+
+@pytest.mark.slow
+def test_the_rollouts_score_and_keep_the_average_of_the_weights(setup):
+    """With rollout_ema_decay the network scored (and kept) is the weights' moving average:
+    at a decay within float rounding of 1 it stays the rollouts' start, every score the
+    same, while the weights trained move (the test above: a new score each epoch)."""
+    from ecogear.ecodrive.train import train
+
+    s0, _, _ = setup
+    e = dataclasses.replace(
+        s0.cfg.ecodrive, epochs=2, rounds=2, synthetic_routes=2, synthetic_length_m=3000.0,
+        validation_routes=1, windows_per_point=1, rollout_epochs=4, rollout_steps=5,
+        rollout_score_every=1, compile_loss=False, training_routes=(),
+        rollout_ema_decay=1.0 - 1e-12)
+    s = dataclasses.replace(s0, cfg=dataclasses.replace(s0.cfg, ecodrive=e))
+    m = train(s, show_progress=False).metrics
+    assert len({r["gap_pct"] for r in m["rollout_scores"]}) == 1
+    start = min(float(np.mean(r["gaps_pct"])) for r in m["round_scores"])
+    assert m["rollout_scores"][0]["gap_pct"] == pytest.approx(start, rel=1e-9)

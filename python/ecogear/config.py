@@ -182,6 +182,14 @@ class EcoDriveConfig:
     # the rollouts' snapshot is also scored (closed loop on the validation roads, as at each
     # round's end) every this many rollout epochs within a round (0: at round ends only)
     rollout_score_every: int = _nonneg(default=3)
+    # the rollouts' snapshots scored and kept are an exponential moving average of the
+    # weights with this decay a step (0: the weights as they are; below 1). Off by default
+    # (truck4 has not been measured with it); truck12's preset sets 0.97, about two epochs
+    # of its 14 steps an epoch
+    rollout_ema_decay: float = _nonneg(default=0.0)
+    # each driven rollout step's gear: this weight on its cross-entropy towards the best
+    # gears of the speeds driven (ecogear.ecodrive.rollout); 0: none, truck12's preset 100
+    rollout_step_gear_weight: float = _nonneg(default=0.0)
     # torch.compile the relaxed cost (4x faster per batch after a minute of compiling) and
     # the rollouts' step and terminal plan (2.3x faster per batch)
     compile_loss: bool = True
@@ -430,8 +438,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "training": {**_TRUCK_TRAINING, "epochs": 50, "gear_target_weight": 3.0},
         "codegen": {"windows": _TRUCK_TRAINING["cycles"]},
         # the gears' cross-entropy in the rollouts too: over seeds 0-2 `regional`'s worst
-        # seed 0.63 -> 0.20 % above the receding DP (docs/ecodrive.md)
-        "ecodrive": {"rollout_gear_target_weight": 100.0},
+        # seed 0.63 -> 0.20 % above the receding DP; each driven step's gear towards the
+        # best gears of the speeds driven, and the weights' moving average scored: over
+        # seeds 0-4 `regional` median 0.70 -> 0.58 %, `epa65` 0.39 -> 0.30 % (docs/ecodrive.md)
+        "ecodrive": {"rollout_gear_target_weight": 100.0, "rollout_step_gear_weight": 100.0,
+                     "rollout_ema_decay": 0.97},
     },
 }
 
@@ -567,6 +578,9 @@ def _validate_ecodrive(cfg: Config, src: str) -> None:
     if len(lo_hi) != 2 or not 0 < lo_hi[0] < lo_hi[1]:
         raise EcogearError(f"{src}: ecodrive.time_weight_span: expected [low, high] with "
                            f"0 < low < high, got {list(lo_hi)}")
+    if not e.rollout_ema_decay < 1.0:
+        raise EcogearError(f"{src}: ecodrive.rollout_ema_decay: must be below 1 (0: no "
+                           f"average), got {e.rollout_ema_decay:g}")
 
 
 def read_toml(path: Path, what: str) -> dict[str, Any]:

@@ -34,7 +34,15 @@ from ..cycles import KMH
 from ..nn.loss import binary_penalty
 from ..nn.model import GearNet
 from .features import SLACK_KMH, TIME_UNIT_W
-from .loss import StepModel, Weights, band_speed, gear_target_loglik, plan_cost, window_cost
+from .loss import (
+    StepModel,
+    Weights,
+    band_speed,
+    best_gears,
+    gear_target_loglik,
+    plan_cost,
+    window_cost,
+)
 from .mission import Mission, band
 from .setup import EcoSetup
 from .windows import authority
@@ -118,16 +126,20 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
                  v: torch.Tensor, gear: torch.Tensor, time_w: torch.Tensor, length: int,
                  k: float, w_binary: float, trace: list[torch.Tensor] | None = None,
                  w_gear: float = 0.0, handover: torch.Tensor | None = None,
-                 compiled: bool = False) -> torch.Tensor:
+                 compiled: bool = False, w_step_gear: float = 0.0) -> torch.Tensor:
     """Mean over the batch of `length` closed-loop steps plus the terminal window's relaxed
     cost (and w_gear times its gears' cross-entropy, as the window loss has), scaled as the
     window loss; a rollout whose `handover` (starts()) is within `length` steps drives that
     many and books -κ times the kinetic energy it hands over instead of the terminal window
     (after it its speed and gear stay); `trace` collects each step's (speed reached, gear);
     `compiled`: each step and the terminal plan through torch.compile (training's
-    ecodrive.compile_loss; the same loss to float rounding, 2.3x faster a batch)."""
+    ecodrive.compile_loss; the same loss to float rounding, 2.3x faster a batch);
+    w_step_gear: that times the cross-entropy of each driven step's first gear towards the
+    best gears of the speeds driven (then of the terminal plan's)."""
     g_count = net.spec.num_gears
     g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
+    g_start = g
+    logits, speeds, grades, alives = [], [v.detach()], [], []
     tw = (time_w / TIME_UNIT_W)[:, None]
     if handover is None:
         handover = torch.full_like(point, length + 1)
@@ -148,21 +160,45 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     for t in range(length):
         alive = t < handover
         p, x = at(t, v, g)
-        step, v1, hard, gear_t = drive(model, w, net.first_outputs(x), v, g, r.grade[p, 0],
+        first = net.first_outputs(x)
+        step, v1, hard, gear_t = drive(model, w, first, v, g, r.grade[p, 0],
                                        r.hi[p, 0], r.lo[p, 0], time_w)
         if trace is not None:
             trace.append(torch.stack([v1.detach(), gear_t.to(v1.dtype)], dim=1)
                          * alive[:, None])
         total = total + alive * step
         g, v = torch.where(alive[:, None], hard, g), torch.where(alive, v1, v)
+        if w_step_gear > 0.0:
+            logits.append(first[:, :g_count])
+            speeds.append(v.detach())
+            grades.append(r.grade[p, 0])
+            alives.append(alive)
     # the window after the last step, as the MPC would plan it
     alive = length < handover
     p, x = at(length, v, g)
+    out = net.outputs(x)
     tail = (_terminal_compiled if compiled else _terminal)(
-        model, w, net.outputs(x), v, g, r.grade[p], r.hi[p], r.lo[p], r.steps[p], time_w, k,
+        model, w, out, v, g, r.grade[p], r.hi[p], r.lo[p], r.steps[p], time_w, k,
         w_binary, w_gear)
     handed = -w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
-    return (total + torch.where(alive, tail, handed)).mean()
+    loss = total + torch.where(alive, tail, handed)
+    if w_step_gear > 0.0 and length:
+        steps = torch.stack(alives, dim=1).to(torch.float32)
+        plan = band_speed(out[..., g_count].detach(), r.hi[p], r.lo[p], v.detach()[:, None])
+        in_plan = (torch.arange(r.hi.shape[1])[None] < r.steps[p][:, None]) & alive[:, None]
+        # the exact best gears with the speeds held (ecogear.ecodrive.loss.best_gears) of
+        # the speeds driven, then of the terminal plan's, so that the last steps driven
+        # have a future to shift for: the steps' gears carry no gradient from their
+        # energies (the rollouts train the speed), so this is how a driven step's gear
+        # learns what suits what is driven
+        best = best_gears(
+            model, w, torch.cat([torch.stack(speeds, dim=1), plan], dim=1),
+            torch.cat([torch.stack(grades, dim=1), r.grade[p]], dim=1),
+            torch.cat([steps, in_plan.to(torch.float32)], dim=1), g_start)[:, :length]
+        logp = torch.log_softmax(k * torch.stack(logits, dim=1), dim=-1)
+        logp = logp.gather(-1, best[..., None])[..., 0]
+        loss = loss - w_step_gear * (logp * steps).sum(-1) / steps.sum(-1).clamp_min(1.0)
+    return loss.mean()
 
 
 def _terminal(model: StepModel, w: Weights, out: torch.Tensor, v: torch.Tensor,

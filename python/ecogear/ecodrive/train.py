@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -25,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from ..config import Config
 from ..nn.loss import binary_penalty
@@ -110,9 +112,11 @@ def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, k: torch.Tenso
 
 
 def _epoch(opt: torch.optim.Optimizer, n: int, batch: int, gen: torch.Generator,
-           loss_of: Callable[[torch.Tensor], torch.Tensor]) -> tuple[float, int]:
+           loss_of: Callable[[torch.Tensor], torch.Tensor],
+           after_step: Callable[[], None] | None = None) -> tuple[float, int]:
     """One pass over n samples in a random order, whole batches only (the remainder comes
-    round in another epoch's order): (summed loss, samples)."""
+    round in another epoch's order): (summed loss, samples); after_step runs after each
+    optimiser step."""
     perm = torch.randperm(n, generator=gen)
     total, count = 0.0, 0
     for i in range(0, n - batch + 1, batch):
@@ -121,6 +125,8 @@ def _epoch(opt: torch.optim.Optimizer, n: int, batch: int, gen: torch.Generator,
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if after_step is not None:
+            after_step()
         total += float(loss.detach()) * len(idx)
         count += len(idx)
     return total, count
@@ -188,11 +194,19 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
     loop drives into at that point; every round's end, and every rollout_score_every epochs
     within a round, is scored as the window rounds are (into `scores`), and the best
     snapshot of either phase is kept: the rollouts' closed-loop gap moves by a few tenths
-    from one epoch to the next."""
+    from one epoch to the next. With ecodrive.rollout_ema_decay the snapshots scored are
+    the weights' exponential moving average (from the start, updated every step)."""
     tc, e = s.cfg.training, s.cfg.ecodrive
     length = e.rollout_steps
     rd = rollouts.roads(s, train_m)
     opt = torch.optim.Adam(net.parameters(), lr=e.rollout_learning_rate)
+    # the snapshots scored and kept are an exponential moving average of the weights: the
+    # iterates' closed-loop gap moves by a tenth of a point from one epoch to the next
+    scored, after = net, None
+    if e.rollout_ema_decay:
+        ema = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(e.rollout_ema_decay))
+        ema.update_parameters(net)  # the average starts at the rollouts' start
+        scored, after = ema.module, functools.partial(ema.update_parameters, net)
     per_round = -(-e.rollout_epochs // e.rounds)
     epoch = 0
     for rnd in range(e.rounds):
@@ -211,15 +225,16 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
                               net, model, w, rd, p[idx], v[idx], g[idx], tw[idx], length,
                               net.spec.softargmax_k, tc.w_binary,
                               w_gear=e.rollout_gear_target_weight, handover=h[idx],
-                              compiled=e.compile_loss))
+                              compiled=e.compile_loss,
+                              w_step_gear=e.rollout_step_gear_weight), after)
             total, count = total + t, count + c
             epoch += 1
             if e.rollout_score_every and epoch % e.rollout_score_every == 0 \
                     and epoch < round_end:
-                score = float(np.mean(scorer.gaps(net)))
+                score = float(np.mean(scorer.gaps(scored)))
                 scores.append({"epoch": epoch, "gap_pct": score})
-                best = _kept(best, score, epoch, "rollout", net)
-        gaps = scorer.gaps(net)
+                best = _kept(best, score, epoch, "rollout", scored)
+        gaps = scorer.gaps(scored)
         score = float(np.mean(gaps))
         scores.append({"epoch": epoch, "gap_pct": score})
         log.append({"epoch": epoch, "starts": len(point), "loss": total / max(count, 1),
@@ -228,7 +243,7 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
             print(f"rollout round {rnd + 1}/{e.rounds}: epoch {epoch}, {len(point)} starts, "
                   f"loss {total / max(count, 1):.4f}, closed-loop gap {score:+.3f} % "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        best = _kept(best, score, epoch, "rollout", net)
+        best = _kept(best, score, epoch, "rollout", scored)
     return best
 
 
