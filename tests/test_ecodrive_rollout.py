@@ -285,7 +285,7 @@ def test_the_driven_steps_gears_learn_the_best_gears_of_the_speeds_driven(setup,
     driven = torch.stack(trace, dim=1)
     assert torch.allclose(driven[..., 0], v0[:, None])  # held
     assert bool((driven[..., 1] == ask).all())  # and driven in the asked gear
-    logp = torch.log_softmax(10.0 * net.mlp[-1].bias[:g_count], dim=-1)[best]
+    logp = torch.log_softmax(10.0 * net.mlp[-1].bias[:g_count].detach(), dim=-1)[best]
     assert float(weighted - plain) == pytest.approx(-7.0 * float(logp), rel=1e-4)
 
 
