@@ -16,8 +16,11 @@ are each nearly optimal can still wander by a few km/h around the speed the DP h
 truck4's flat `regional`, ±3 km/h over 500 m). Rollouts charge that wandering directly.
 
 The steps' gears are the shield's (the argmax, or the best-scoring gear that can drive the
-step), as the controller drives them, and carry no gradient:
-the rollouts train the speed, and the gears learn only through the terminal plan. Charging
+step), as the controller drives them, and carry no gradient from their energies: the
+rollouts train the speed, and the gears learn through the terminal plan and, with
+w_step_gear (truck12's preset), by the cross-entropy of each driven step's gear towards the
+best gears of the speeds driven (on `regional`'s flat last 9 km truck12 held 9th gear where
+the DP drives 10th, 1.1 kJ a 50 m step). Charging
 the steps in the relaxed gears (with the argmax's one-hot fed forward, straight-through)
 made truck12's closed loop worse (mean validation gap 4.25 -> 7.6 %, where frozen gears
 bring it to 2.1 %; truck4 alike either way): over 12 gears the relaxed gear's energy is not
