@@ -50,6 +50,14 @@ def setup():
     return s, mission, net.eval()
 
 
+def _tiny(s0, **fields):
+    """The setup with a training of seconds: two short synthetic roads, one to score on."""
+    e = dataclasses.replace(
+        s0.cfg.ecodrive, epochs=2, rounds=2, synthetic_routes=2, synthetic_length_m=3000.0,
+        validation_routes=1, windows_per_point=1, training_routes=(), **fields)
+    return dataclasses.replace(s0, cfg=dataclasses.replace(s0.cfg, ecodrive=e))
+
+
 def _model(s):
     e = s.cfg.ecodrive
     return StepModel.of(s.vehicle, e.step_m), Weights(
@@ -200,11 +208,8 @@ def test_the_kept_snapshot_is_the_best_scored_within_rounds_too(setup):
     from ecogear.ecodrive.train import train
 
     s0, _, _ = setup
-    e = dataclasses.replace(
-        s0.cfg.ecodrive, epochs=2, rounds=2, synthetic_routes=2, synthetic_length_m=3000.0,
-        validation_routes=1, windows_per_point=1, rollout_epochs=6, rollout_steps=5,
-        rollout_score_every=1, compile_loss=False, training_routes=())
-    s = dataclasses.replace(s0, cfg=dataclasses.replace(s0.cfg, ecodrive=e))
+    s = _tiny(s0, rollout_epochs=6, rollout_steps=5, rollout_score_every=1,
+              compile_loss=False)
     m = train(s, show_progress=False).metrics
     rollout_scores = m["rollout_scores"]
     assert [r["epoch"] for r in rollout_scores] == [1, 2, 3, 4, 5, 6]
@@ -242,12 +247,8 @@ def test_each_compiled_function_is_compiled_once_as_the_windows_grow(setup, monk
     monkeypatch.setattr(rollout, "_terminal_compiled", torch.compile(rollout._terminal,
                                                                      dynamic=False))
     s0, _, _ = setup
-    e = dataclasses.replace(
-        s0.cfg.ecodrive, epochs=2, rounds=2, synthetic_routes=2, synthetic_length_m=3000.0,
-        validation_routes=1, windows_per_point=1, batch_size=32, rollout_epochs=2,
-        rollout_steps=3, rollout_batch=32, rollout_score_every=0, compile_loss=True,
-        training_routes=())
-    s = dataclasses.replace(s0, cfg=dataclasses.replace(s0.cfg, ecodrive=e))
+    s = _tiny(s0, batch_size=32, rollout_epochs=2, rollout_steps=3, rollout_batch=32,
+              rollout_score_every=0, compile_loss=True)
     m = train_mod.train(s, show_progress=False).metrics
     assert m["round_scores"][0]["windows"] < m["round_scores"][1]["windows"]
     assert graphs == {"_loss": 1, "_drive": 1, "_terminal": 1}
@@ -297,12 +298,8 @@ def test_the_rollouts_score_and_keep_the_average_of_the_weights(setup):
     from ecogear.ecodrive.train import train
 
     s0, _, _ = setup
-    e = dataclasses.replace(
-        s0.cfg.ecodrive, epochs=2, rounds=2, synthetic_routes=2, synthetic_length_m=3000.0,
-        validation_routes=1, windows_per_point=1, rollout_epochs=4, rollout_steps=5,
-        rollout_score_every=1, compile_loss=False, training_routes=(),
-        rollout_ema_decay=1.0 - 1e-12)
-    s = dataclasses.replace(s0, cfg=dataclasses.replace(s0.cfg, ecodrive=e))
+    s = _tiny(s0, rollout_epochs=4, rollout_steps=5, rollout_score_every=1,
+              compile_loss=False, rollout_ema_decay=1.0 - 1e-12)
     m = train(s, show_progress=False).metrics
     assert len({r["gap_pct"] for r in m["rollout_scores"]}) == 1
     start = min(float(np.mean(r["gaps_pct"])) for r in m["round_scores"])

@@ -180,15 +180,17 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     alive = length < handover
     p, x = at(length, v, g)
     out = net.outputs(x)
+    n = r.steps[p]  # the terminal window's steps with authority
+    mask = (torch.arange(r.hi.shape[1])[None] < n[:, None]).to(torch.float32)
     tail = (_terminal_compiled if compiled else _terminal)(
-        model, w, out, v, g, r.grade[p], r.hi[p], r.lo[p], r.steps[p], time_w, k,
-        w_binary, w_gear)
+        model, w, out, v, g, r.grade[p], r.hi[p], r.lo[p], mask, n, time_w, k, w_binary,
+        w_gear)
     handed = -w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
     loss = total + torch.where(alive, tail, handed)
     if w_step_gear > 0.0 and length:
         steps = torch.stack(alives, dim=1).to(torch.float32)
         plan = band_speed(out[..., g_count].detach(), r.hi[p], r.lo[p], v.detach()[:, None])
-        in_plan = (torch.arange(r.hi.shape[1])[None] < r.steps[p][:, None]) & alive[:, None]
+        in_plan = mask * alive[:, None]
         # the exact best gears with the speeds held (ecogear.ecodrive.loss.best_gears) of
         # the speeds driven, then of the terminal plan's, so that the last steps driven
         # have a future to shift for: the steps' gears carry no gradient from their
@@ -197,7 +199,7 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
         best = best_gears(
             model, w, torch.cat([torch.stack(speeds, dim=1), plan], dim=1),
             torch.cat([torch.stack(grades, dim=1), r.grade[p]], dim=1),
-            torch.cat([steps, in_plan.to(torch.float32)], dim=1), g_start)[:, :length]
+            torch.cat([steps, in_plan], dim=1), g_start)[:, :length]
         logp = torch.log_softmax(k * torch.stack(logits, dim=1), dim=-1)
         logp = logp.gather(-1, best[..., None])[..., 0]
         loss = loss - w_step_gear * (logp * steps).sum(-1) / steps.sum(-1).clamp_min(1.0)
@@ -206,12 +208,11 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
 
 def _terminal(model: StepModel, w: Weights, out: torch.Tensor, v: torch.Tensor,
               g: torch.Tensor, grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
-              n: torch.Tensor, time_w: torch.Tensor, k: float, w_binary: float,
-              w_gear: float) -> torch.Tensor:
+              mask: torch.Tensor, n: torch.Tensor, time_w: torch.Tensor, k: float,
+              w_binary: float, w_gear: float) -> torch.Tensor:
     """The terminal cost (B,): the relaxed plan of the window after the last step (n its
-    steps with authority) and its binary penalty, less w_gear times its gears' target
-    log-likelihood."""
-    mask = (torch.arange(hi.shape[1])[None] < n[:, None]).to(torch.float32)
+    steps with authority, mask them as (B, K) floats) and its binary penalty, less w_gear
+    times its gears' target log-likelihood."""
     tail, b = plan_cost(model, w, out, v, grade, hi, lo, mask, n, time_w, g, k)
     tail = tail + w_binary * binary_penalty(b)
     if w_gear > 0.0:

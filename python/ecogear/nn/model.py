@@ -33,13 +33,17 @@ class GearNet(nn.Module):
 
     def outputs(self, x: torch.Tensor) -> torch.Tensor:
         """Every step's outputs: (batch, N, G + continuous), the G logits first."""
-        z = self.mlp((x - self.in_mean) / self.in_std)
+        z = self.mlp[-1](self._hidden(x))
         return z.reshape(-1, self.spec.horizon, self.spec.outputs_per_step)
+
+    def _hidden(self, x: torch.Tensor) -> torch.Tensor:
+        """The last hidden layer's activations of raw inputs x."""
+        return self.mlp[:-1]((x - self.in_mean) / self.in_std)
 
     def first_outputs(self, x: torch.Tensor) -> torch.Tensor:
         """The first step's outputs only, (batch, G + continuous): outputs(x)[:, 0] without
         the other steps' rows of the last layer (a closed loop drives only the first)."""
-        h = self.mlp[:-1]((x - self.in_mean) / self.in_std)
+        h = self._hidden(x)
         last = self.mlp[-1]
         n = self.spec.outputs_per_step
         return torch.nn.functional.linear(h, last.weight[:n], last.bias[:n])
