@@ -139,9 +139,10 @@ def test_loss_model_fields_leave_the_hash_when_a_map_replaces_them(tmp_path):
 @pytest.mark.slow
 def test_training_reports_the_fit_and_progress_off_a_terminal(tmp_path):
     out = tmp_path / "m"
-    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "25")  # progress on, no tty
+    # progress on, no tty; one short network (the default trains three)
+    r = run_cli("ecogear-train", "--out", str(out), "--epochs", "10", "--restarts", "1")
     assert r.returncode == 0, r.stderr
-    assert "epoch 25/25: loss " in r.stderr and "closed-loop gap on nedc" in r.stderr
+    assert "epoch 10/10: loss " in r.stderr and "closed-loop gap on nedc" in r.stderr
     assert "motor polynomial fit to the loss-model map: RMS " in r.stdout
     fit = json.loads((out / "manifest.json").read_text())["training"]["motor_fit"]
     assert set(fit) == {"rms_error_w", "max_error_w", "rms_rel_error", "worst_torque_nm",

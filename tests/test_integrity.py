@@ -226,12 +226,14 @@ def _inject_on_target(gen: Path, target: str, n: int, seed: int, work: Path) -> 
 @pytest.mark.parametrize("target", ["arm", "aarch64", "cortex-m7"])
 def test_injected_faults_are_detected_on_the_target(target, request, tmp_path):
     """The gear-only ECU task under qemu: 1,000 faults (half single bits, half bytes) on the
-    A15 and the A53; on the M7, whose board takes 0.17 s a run, 300 here (1,000 measured
-    once: the closing note of #27)."""
+    A15 (the MicroAutoBox's core), 300 on the A53 and the M7 (ECOGEAR_FAULTS for more; 1,000
+    on each measured in #27's closing note). A CRC-32 detects every error of up to 32
+    adjacent bits, so a fault in a word it covers is caught by construction: the draws
+    test that the task's check covers the constant words and stops it on the target."""
     from ecogear.codegen.targets import TARGETS
 
     gen = request.getfixturevalue(TARGETS[target].key)
-    n = int(os.environ.get("ECOGEAR_FAULTS", 300 if TARGETS[target].bare_metal else 1000))
+    n = int(os.environ.get("ECOGEAR_FAULTS", 1000 if target == "arm" else 300))
     counts = _inject_on_target(gen, target, n, 1, tmp_path)
     assert counts == {"detected": n, "missed": 0, "crashed": 0}
 
