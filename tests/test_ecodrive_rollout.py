@@ -304,3 +304,29 @@ def test_the_rollouts_score_and_keep_the_average_of_the_weights(setup):
     assert len({r["gap_pct"] for r in m["rollout_scores"]}) == 1
     start = min(float(np.mean(r["gaps_pct"])) for r in m["round_scores"])
     assert m["rollout_scores"][0]["gap_pct"] == pytest.approx(start, rel=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("per_start", [False, True])
+def test_each_rollout_start_has_its_own_time_weight_when_asked(setup, monkeypatch, per_start):
+    """With rollout_start_time_weights the rollouts' time weights are drawn per start within
+    the training span (many a batch); without, each road's starts share the weight its closed
+    loop drove at (at most a road a round: 2 roads, 2 rounds)."""
+    from ecogear.ecodrive import train as training
+
+    s0, _, _ = setup
+    s = _tiny(s0, rollout_epochs=2, rollout_steps=5, compile_loss=False,
+              rollout_start_time_weights=per_start)
+    seen, real = [], rollout.rollout_loss
+
+    def spy(net, model, w, r, point, v, gear, time_w, *args, **kwargs):
+        seen.append(time_w.clone())
+        return real(net, model, w, r, point, v, gear, time_w, *args, **kwargs)
+
+    monkeypatch.setattr(training.rollouts, "rollout_loss", spy)
+    training.train(s, show_progress=False)
+    tw = torch.cat(seen)
+    lo, hi = (f * s.time_weight for f in s.cfg.ecodrive.time_weight_span)
+    assert len(seen) >= 2 and (tw >= lo * (1 - 1e-6)).all() and (tw <= hi * (1 + 1e-6)).all()
+    distinct = len(set(tw.tolist()))
+    assert distinct > len(tw) // 2 if per_start else distinct <= 4

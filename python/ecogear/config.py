@@ -190,6 +190,11 @@ class EcoDriveConfig:
     # each driven rollout step's gear: this weight on its cross-entropy towards the best
     # gears of the speeds driven (ecogear.ecodrive.rollout); 0: none, truck12's preset 100
     rollout_step_gear_weight: float = _nonneg(default=0.0)
+    # each rollout start its own time weight, drawn as the closed loops' are (log-uniform
+    # over time_weight_span), instead of the one its road's closed loop drove at that round
+    # (a road's starts all at one weight: a round's rollouts saw ~20 weights). Off by
+    # default (truck4 has not been measured with it); truck12's preset sets it
+    rollout_start_time_weights: bool = False
     # torch.compile the relaxed cost (4x faster per batch after a minute of compiling) and
     # the rollouts' step and terminal plan (2.3x faster per batch)
     compile_loss: bool = True
@@ -440,9 +445,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # the gears' cross-entropy in the rollouts too: over seeds 0-2 `regional`'s worst
         # seed 0.63 -> 0.20 % above the receding DP; each driven step's gear towards the
         # best gears of the speeds driven, and the weights' moving average scored: over
-        # seeds 0-4 `regional` median 0.70 -> 0.58 %, `epa65` 0.39 -> 0.30 % (docs/ecodrive.md)
+        # seeds 0-4 `regional` median 0.70 -> 0.58 %, `epa65` 0.39 -> 0.30 %; each rollout
+        # start at its own time weight: `regional` 0.58 (0.67) -> 0.51 (0.55) % over seeds
+        # 0-4 (docs/ecodrive.md)
         "ecodrive": {"rollout_gear_target_weight": 100.0, "rollout_step_gear_weight": 100.0,
-                     "rollout_ema_decay": 0.97},
+                     "rollout_ema_decay": 0.97, "rollout_start_time_weights": True},
     },
 }
 

@@ -28,6 +28,7 @@ the driven gear's, and its gradient moves the argmax where the cost does not say
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,6 +124,14 @@ def starts(r: Roads, missions: list[Mission], length: int,
             torch.from_numpy(cat(g_all).astype(np.int64)),
             torch.from_numpy(cat(w_all).astype(np.float32)),
             torch.from_numpy(cat(h_all).astype(np.int64)))
+
+
+def start_time_weights(rng: np.random.Generator, n: int, lo_w: float, hi_w: float
+                       ) -> torch.Tensor:
+    """n time weights (W), one per rollout start, log-uniform in [lo_w, hi_w] as the
+    closed loops' are drawn (train's ecodrive.rollout_start_time_weights)."""
+    return torch.from_numpy(np.exp(rng.uniform(math.log(lo_w), math.log(hi_w), n))
+                            .astype(np.float32))
 
 
 def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: torch.Tensor,

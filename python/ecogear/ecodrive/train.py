@@ -213,6 +213,9 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
         states = _closed_loop_states(s, net, train_m, rng)
         point, v0, gear, time_w, handover = rollouts.starts(rd, train_m, length, states,
                                                             e.rollout_approach_repeat)
+        if e.rollout_start_time_weights:  # else the weight each road's closed loop drove at
+            time_w = rollouts.start_time_weights(
+                rng, len(point), *(f * s.time_weight for f in e.time_weight_span))
         batch = min(e.rollout_batch, len(point))  # short roads: one batch of them all
         total, count = 0.0, 0
         round_end = min((rnd + 1) * per_round, e.rollout_epochs)  # scored below
