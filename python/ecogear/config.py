@@ -447,9 +447,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # best gears of the speeds driven, and the weights' moving average scored: over
         # seeds 0-4 `regional` median 0.70 -> 0.58 %, `epa65` 0.39 -> 0.30 %; each rollout
         # start at its own time weight: `regional` 0.58 (0.67) -> 0.51 (0.55) % over seeds
-        # 0-4 (docs/ecodrive.md)
+        # 0-4; rollouts of 30 steps (the horizon) instead of 20: `regional` -> 0.44 (0.51),
+        # `epa65` 0.29 (0.35) -> 0.26 (0.27) % (docs/ecodrive.md)
         "ecodrive": {"rollout_gear_target_weight": 100.0, "rollout_step_gear_weight": 100.0,
-                     "rollout_ema_decay": 0.97, "rollout_start_time_weights": True},
+                     "rollout_ema_decay": 0.97, "rollout_start_time_weights": True,
+                     "rollout_steps": 30},
     },
 }
 
