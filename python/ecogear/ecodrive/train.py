@@ -170,11 +170,17 @@ class _Scorer:
         return out
 
 
+def _time_weight_range(s: EcoSetup) -> tuple[float, float]:
+    """The training's time weights (W): ecodrive.time_weight_span times the derived weight."""
+    lo_f, hi_f = s.cfg.ecodrive.time_weight_span
+    return lo_f * s.time_weight, hi_f * s.time_weight
+
+
 def _closed_loop_states(s: EcoSetup, net: GearNet, missions: list[Mission],
                         rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray, float]]:
     """Each mission driven by the network at a random time weight: its speeds and gears at
     every point (where it had authority)."""
-    lo_w, hi_w = (f * s.time_weight for f in s.cfg.ecodrive.time_weight_span)
+    lo_w, hi_w = _time_weight_range(s)
     out = []
     for m in missions:
         w = float(math.exp(rng.uniform(math.log(lo_w), math.log(hi_w))))
@@ -214,8 +220,7 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
         point, v0, gear, time_w, handover = rollouts.starts(rd, train_m, length, states,
                                                             e.rollout_approach_repeat)
         if e.rollout_start_time_weights:  # else the weight each road's closed loop drove at
-            time_w = rollouts.start_time_weights(
-                rng, len(point), *(f * s.time_weight for f in e.time_weight_span))
+            time_w = rollouts.start_time_weights(rng, len(point), *_time_weight_range(s))
         batch = min(e.rollout_batch, len(point))  # short roads: one batch of them all
         total, count = 0.0, 0
         round_end = min((rnd + 1) * per_round, e.rollout_epochs)  # scored below
