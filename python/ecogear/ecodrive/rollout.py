@@ -28,7 +28,6 @@ the driven gear's, and its gradient moves the argmax where the cost does not say
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +48,7 @@ from .loss import (
 )
 from .mission import Mission, band
 from .setup import EcoSetup
-from .windows import authority
+from .windows import authority, log_uniform
 
 
 @dataclass(frozen=True)
@@ -130,8 +129,7 @@ def start_time_weights(rng: np.random.Generator, n: int, lo_w: float, hi_w: floa
                        ) -> torch.Tensor:
     """n time weights (W), one per rollout start, log-uniform in [lo_w, hi_w] as the
     closed loops' are drawn (train's ecodrive.rollout_start_time_weights)."""
-    return torch.from_numpy(np.exp(rng.uniform(math.log(lo_w), math.log(hi_w), n))
-                            .astype(np.float32))
+    return torch.from_numpy(log_uniform(rng, lo_w, hi_w, n).astype(np.float32))
 
 
 def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: torch.Tensor,

@@ -41,6 +41,11 @@ def concat(sets: list[WindowSet]) -> WindowSet:
                        for f in WindowSet.__dataclass_fields__))
 
 
+def log_uniform(rng: np.random.Generator, lo: float, hi: float, n: int) -> np.ndarray:
+    """n draws log-uniform in [lo, hi] (float64): the training's time weights and factors."""
+    return np.exp(rng.uniform(np.log(lo), np.log(hi), n))
+
+
 def authority(hi: np.ndarray, v_min: float) -> np.ndarray:
     """Steps with authority per horizon (..., K): up to the first end speed bound below
     v_min, at least 1."""
@@ -74,7 +79,7 @@ def make_windows(s: EcoSetup, missions: list[Mission],
             v_set = (e.set_speed_kmh
                      + rng.uniform(-SET_SPEED_SPREAD_KMH, SET_SPEED_SPREAD_KMH, n)) * KMH
             base = e.time_weight_w or steady_time_weight(s.model, v_set)
-            time_w = base * np.exp(rng.uniform(np.log(lo_f), np.log(hi_f), n))
+            time_w = base * log_uniform(rng, lo_f, hi_f, n)
         else:
             v_set = np.full(n, mission.set_speed)
             time_w = np.full(n, states[mi][2])
