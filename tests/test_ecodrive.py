@@ -478,6 +478,44 @@ def test_a_zero_speed_output_holds_the_speed_now_and_torch_reads_it_as_numpy():
         assert (slope >= -1e-3).all() and (slope <= 0.25 * span + 1e-3).all()
 
 
+
+def test_a_plan_held_against_its_previous_speed_moves_its_rest_with_one_output():
+    """plan_speeds: from the speed now, each step's end speed is end_speeds' of its own
+    output; held against the previous end speed (ecodrive.plan_hold_previous), the first
+    step reads the same (the closed loop and the C read it alone), zero outputs hold the
+    speed along the whole plan, and one step's lower output lowers every later step (the
+    early coasting down of the DP's plans, one move), each step still inside its band."""
+    from ecogear.ecodrive.features import SLACK_KMH, end_speeds
+    from ecogear.ecodrive.loss import plan_speeds
+
+    rng = np.random.default_rng(5)
+    b, k = 64, 30
+    hi = np.full((b, k), 85 * KMH, np.float32)
+    hi[:, -6:] = np.linspace(80, 50, 6) * KMH  # a limit falling at the window's end
+    lo = np.minimum(np.float32(72 * KMH), hi)
+    v0 = rng.uniform(74, 84, b).astype(np.float32) * np.float32(KMH)
+    y = rng.normal(0.0, 2.0, (b, k)).astype(np.float32)
+    t = [torch.from_numpy(a) for a in (y, hi, lo, v0)]
+    now = plan_speeds(*t).numpy()
+    prev = plan_speeds(*t, hold_previous=True).numpy()
+    assert np.allclose(now[:, 1:], end_speeds(y, hi, lo, v0[:, None]), atol=2e-6)
+    assert np.array_equal(now[:, :2], prev[:, :2])
+    want = [v0]
+    for j in range(k):
+        want.append(end_speeds(y[:, j], hi[:, j], lo[:, j], want[-1]))
+    assert np.allclose(prev, np.stack(want, axis=1), atol=1e-5)
+    slack = np.float32(SLACK_KMH * KMH)
+    assert (prev[:, 1:] <= hi + 1e-5).all() and (prev[:, 1:] >= lo - slack - 1e-5).all()
+    zero = torch.zeros(b, k)
+    held = plan_speeds(zero, *t[1:], hold_previous=True).numpy()
+    assert np.allclose(held[:, 1:-6], v0[:, None], atol=1e-5)
+    dip = zero.clone()
+    dip[:, 3] = -1.0
+    lower = plan_speeds(dip, *t[1:], hold_previous=True).numpy()
+    assert (lower[:, 4:-6] < held[:, 4:-6] - 0.01).all()  # the rest follows the dip
+    lower_now = plan_speeds(dip, *t[1:]).numpy()
+    assert np.allclose(lower_now[:, 5:], plan_speeds(zero, *t[1:]).numpy()[:, 5:])
+
 def test_the_network_exports_its_continuous_head_and_the_reader_accepts_only_that():
     import onnx
     import onnxruntime as ort

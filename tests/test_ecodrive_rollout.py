@@ -222,10 +222,13 @@ def test_the_kept_snapshot_is_the_best_scored_within_rounds_too(setup):
 
 
 @pytest.mark.slow
-def test_each_compiled_function_is_compiled_once_as_the_windows_grow(setup, monkeypatch):
+@pytest.mark.parametrize("hold_previous", [False, True])
+def test_each_compiled_function_is_compiled_once_as_the_windows_grow(setup, monkeypatch,
+                                                                     hold_previous):
     """The window set grows every round and the rollouts' first step has a speed without a
     gradient; neither may compile a graph again (dynamic=False compiles one per shape and
-    grad mode, ~30 s each from a cold cache). Counted by a backend that runs the traced
+    grad mode, ~30 s each from a cold cache), with the plans read from the speed now or
+    from their previous speed (truck12's preset). Counted by a backend that runs the traced
     graph as it is."""
     from collections import Counter
 
@@ -248,7 +251,7 @@ def test_each_compiled_function_is_compiled_once_as_the_windows_grow(setup, monk
                                                                      dynamic=False))
     s0, _, _ = setup
     s = _tiny(s0, batch_size=32, rollout_epochs=2, rollout_steps=3, rollout_batch=32,
-              rollout_score_every=0, compile_loss=True)
+              rollout_score_every=0, compile_loss=True, plan_hold_previous=hold_previous)
     m = train_mod.train(s, show_progress=False).metrics
     assert m["round_scores"][0]["windows"] < m["round_scores"][1]["windows"]
     assert graphs == {"_loss": 1, "_drive": 1, "_terminal": 1}

@@ -195,6 +195,15 @@ class EcoDriveConfig:
     # (a road's starts all at one weight: a round's rollouts saw ~20 weights). Off by
     # default (truck4 has not been measured with it); truck12's preset sets it
     rollout_start_time_weights: bool = False
+    # How the plans' later end speeds are read in training (the first step reads the same
+    # either way, and it is all the closed loop and the C read): a raw output of 0 holds the
+    # plan's previous end speed (True) or the speed now (False, before 2026-12-24 evening).
+    # Held against the previous one, lowering one step's output lowers the rest of the plan
+    # with it: the early, gradual coasting down to a falling limit that the DP's plans make
+    # is one move of the optimiser instead of a ramp over a dozen outputs. Over seeds 0-9
+    # truck12's `regional` 0.50 (0.68) -> 0.35 (0.46) % median (worst) above the receding
+    # DP; truck4's seeds 0-2 lower on every route (`regional` 0.24 (0.25) -> 0.14 (0.18))
+    plan_hold_previous: bool = True
     # torch.compile the relaxed cost (4x faster per batch after a minute of compiling) and
     # the rollouts' step and terminal plan (2.3x faster per batch)
     compile_loss: bool = True

@@ -5,8 +5,12 @@ Input (float32): the grade of every step ahead [K], the band's top of every step
 the time weight (in units of TIME_UNIT_W) and the gear one-hot [G].
 
 Output per step k: G logits (the gear's soft-argmax pair) and one raw value y_k, the end
-speed v_k+1 = lo_k - slack + (hi_k - lo_k + slack) sigmoid(y_k): always within the band
-(and up to `slack` below it, where a climb beyond the vehicle's power drags it).
+speed v_k+1 = lo_k - slack + (hi_k - lo_k + slack) sigmoid(y_k + logit(p0)): always within
+the band (and up to `slack` below it, where a climb beyond the vehicle's power drags it), p0
+the speed now's place in it (y = 0 holds the speed; end_speeds). The closed loop and the C
+read the first step only; training reads the later ones from the speed now or, with
+ecodrive.plan_hold_previous, from the plan's previous end speed
+(ecogear.ecodrive.loss.plan_speeds).
 """
 
 from __future__ import annotations

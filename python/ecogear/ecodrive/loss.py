@@ -133,17 +133,31 @@ def band_speed(y: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, v0: torch.Te
     return lo - slack + span * (p0 * (1.0 + t) / (1.0 + t * (2.0 * p0 - 1.0)))
 
 
+def plan_speeds(y: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, v0: torch.Tensor,
+                hold_previous: bool = False) -> torch.Tensor:
+    """The plan's speeds (B, K + 1) from v0 (B,) and the raw outputs y (B, K): each step's
+    end speed held (at y = 0) against the speed now, or with hold_previous against the
+    plan's previous end speed (ecodrive.plan_hold_previous). The first step reads the same
+    either way, and it is all the closed loop and the C read."""
+    if not hold_previous:
+        return torch.cat([v0[:, None], band_speed(y, hi, lo, v0[:, None])], dim=1)
+    v = [v0]
+    for j in range(y.shape[-1]):
+        v.append(band_speed(y[:, j], hi[:, j], lo[:, j], v[-1]))
+    return torch.stack(v, dim=1)
+
+
 def plan_cost(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
               grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, mask: torch.Tensor,
               last: torch.Tensor, time_w: torch.Tensor, gear0: torch.Tensor,
-              k: torch.Tensor | float, shift: torch.Tensor | float = 1.0
-              ) -> tuple[torch.Tensor, torch.Tensor]:
+              k: torch.Tensor | float, shift: torch.Tensor | float = 1.0,
+              hold_previous: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """(window_cost, b) of the plan a network's outputs (B, K, G + 1) make from v0 (B,): the
-    gears b = softmax(k z), the end speeds in the band (ecogear.ecodrive.features); last (B,)
-    the steps with authority."""
+    gears b = softmax(k z), the end speeds in the band (plan_speeds); last (B,) the steps
+    with authority."""
     g = gear0.shape[-1]
     b = torch.softmax(k * out[..., :g], dim=-1)
-    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo, v0[:, None])], dim=1)
+    v = plan_speeds(out[..., g], hi, lo, v0, hold_previous)
     v_last = v.gather(1, last[:, None])[:, 0]
     return window_cost(model, w, b, v, grade, lo, mask, time_w, gear0, v_last, shift), b
 
@@ -167,12 +181,13 @@ def best_gears(model: StepModel, w: Weights, v: torch.Tensor, grade: torch.Tenso
 def gear_target_loglik(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
                        grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
                        mask: torch.Tensor, gear0: torch.Tensor, k: torch.Tensor | float,
-                       weight: float, shift: torch.Tensor | float = 1.0) -> torch.Tensor:
+                       weight: float, shift: torch.Tensor | float = 1.0,
+                       hold_previous: bool = False) -> torch.Tensor:
     """Per window (B,): `weight` times the log-likelihood of best_gears at the plan's own
     end speeds under the plan's gears softmax(k z), averaged over the steps with authority
     (a loss subtracts it: the gears' cross-entropy)."""
     g = gear0.shape[-1]
-    v = torch.cat([v0[:, None], band_speed(out[..., g], hi, lo, v0[:, None])], dim=1).detach()
+    v = plan_speeds(out[..., g], hi, lo, v0, hold_previous).detach()
     best = best_gears(model, w, v, grade, mask, gear0, shift)
     logp = torch.log_softmax(k * out[..., :g], dim=-1).gather(-1, best[..., None])[..., 0]
     return weight * (logp * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)

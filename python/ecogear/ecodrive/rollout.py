@@ -44,6 +44,7 @@ from .loss import (
     best_gears,
     gear_target_loglik,
     plan_cost,
+    plan_speeds,
     window_cost,
 )
 from .mission import Mission, band
@@ -136,7 +137,8 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
                  v: torch.Tensor, gear: torch.Tensor, time_w: torch.Tensor, length: int,
                  k: float, w_binary: float, trace: list[torch.Tensor] | None = None,
                  w_gear: float = 0.0, handover: torch.Tensor | None = None,
-                 compiled: bool = False, w_step_gear: float = 0.0) -> torch.Tensor:
+                 compiled: bool = False, w_step_gear: float = 0.0,
+                 hold_previous: bool = False) -> torch.Tensor:
     """Mean over the batch of `length` closed-loop steps plus the terminal window's relaxed
     cost (and w_gear times its gears' cross-entropy, as the window loss has), scaled as the
     window loss; a rollout whose `handover` (starts()) is within `length` steps drives that
@@ -145,7 +147,8 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     `compiled`: each step and the terminal plan through torch.compile (training's
     ecodrive.compile_loss; the same loss to float rounding, 2.3x faster a batch);
     w_step_gear: that times the cross-entropy of each driven step's first gear towards the
-    best gears of the speeds driven (then of the terminal plan's)."""
+    best gears of the speeds driven (then of the terminal plan's); hold_previous: how the
+    terminal plan's later end speeds are read (ecogear.ecodrive.loss.plan_speeds)."""
     g_count = net.spec.num_gears
     g = torch.nn.functional.one_hot(gear, g_count).to(torch.float32)
     g_start = g
@@ -191,12 +194,13 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     mask = (torch.arange(r.hi.shape[1])[None] < n[:, None]).to(torch.float32)
     tail = (_terminal_compiled if compiled else _terminal)(
         model, w, out, v, g, r.grade[p], r.hi[p], r.lo[p], mask, n, time_w, k, w_binary,
-        w_gear)
+        w_gear, hold_previous)
     handed = -w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
     loss = total + torch.where(alive, tail, handed)
     if w_step_gear > 0.0 and length:
         steps = torch.stack(alives, dim=1).to(torch.float32)
-        plan = band_speed(out[..., g_count].detach(), r.hi[p], r.lo[p], v.detach()[:, None])
+        plan = plan_speeds(out[..., g_count].detach(), r.hi[p], r.lo[p], v.detach(),
+                           hold_previous)[:, 1:]
         in_plan = mask * alive[:, None]
         # the exact best gears with the speeds held (ecogear.ecodrive.loss.best_gears) of
         # the speeds driven, then of the terminal plan's, so that the last steps driven
@@ -216,14 +220,16 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
 def _terminal(model: StepModel, w: Weights, out: torch.Tensor, v: torch.Tensor,
               g: torch.Tensor, grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
               mask: torch.Tensor, n: torch.Tensor, time_w: torch.Tensor, k: float,
-              w_binary: float, w_gear: float) -> torch.Tensor:
+              w_binary: float, w_gear: float, hold_previous: bool = False) -> torch.Tensor:
     """The terminal cost (B,): the relaxed plan of the window after the last step (n its
     steps with authority, mask them as (B, K) floats) and its binary penalty, less w_gear
     times its gears' target log-likelihood."""
-    tail, b = plan_cost(model, w, out, v, grade, hi, lo, mask, n, time_w, g, k)
+    tail, b = plan_cost(model, w, out, v, grade, hi, lo, mask, n, time_w, g, k,
+                        hold_previous=hold_previous)
     tail = tail + w_binary * binary_penalty(b)
     if w_gear > 0.0:
-        tail = tail - gear_target_loglik(model, w, out, v, grade, hi, lo, mask, g, k, w_gear)
+        tail = tail - gear_target_loglik(model, w, out, v, grade, hi, lo, mask, g, k, w_gear,
+                                         hold_previous=hold_previous)
     return tail
 
 

@@ -94,20 +94,22 @@ class _Batch:
 
 
 def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, k: torch.Tensor,
-          w_binary: torch.Tensor, shift: torch.Tensor, w_gear: float = 0.0) -> torch.Tensor:
+          w_binary: torch.Tensor, shift: torch.Tensor, w_gear: float = 0.0,
+          hold_previous: bool = False) -> torch.Tensor:
     """The mean relaxed cost of a batch's windows (k, w_binary and the shift cost's factor:
     0-d tensors, so that annealing them does not recompile the compiled loss), plus w_gear
     times the cross-entropy of the gears towards the window's best gears at the plan's own
-    speeds (ecogear.ecodrive.loss.best_gears)."""
+    speeds (ecogear.ecodrive.loss.best_gears); hold_previous: how the plans' later end
+    speeds are read (ecogear.ecodrive.loss.plan_speeds)."""
     out = net.outputs(bt.x)
     cost, b = plan_cost(model, w, out, bt.v0, bt.grade, bt.hi, bt.lo, bt.mask, bt.last,
-                        bt.time_w, bt.gear0, k, shift)
+                        bt.time_w, bt.gear0, k, shift, hold_previous)
     # the kinetic energy the window starts with is a constant: taken out for readable losses
     ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0 ** 2 / w.scale_j
     loss = cost + ke0 + w_binary * binary_penalty(b)
     if w_gear > 0.0:
         loss = loss - gear_target_loglik(model, w, out, bt.v0, bt.grade, bt.hi, bt.lo,
-                                         bt.mask, bt.gear0, k, w_gear, shift)
+                                         bt.mask, bt.gear0, k, w_gear, shift, hold_previous)
     return loss.mean()
 
 
@@ -234,7 +236,8 @@ def _sequence_training(s: EcoSetup, net: GearNet, model: StepModel, w: Weights,
                               net.spec.softargmax_k, tc.w_binary,
                               w_gear=e.rollout_gear_target_weight, handover=h[idx],
                               compiled=e.compile_loss,
-                              w_step_gear=e.rollout_step_gear_weight), after)
+                              w_step_gear=e.rollout_step_gear_weight,
+                              hold_previous=e.plan_hold_previous), after)
             total, count = total + t, count + c
             epoch += 1
             if e.rollout_score_every and epoch % e.rollout_score_every == 0 \
@@ -316,7 +319,8 @@ def train(s: EcoSetup, show_progress: bool = True) -> TrainResult:
                 total, count = _epoch(
                     opt, len(bt), e.batch_size, gen,
                     lambda idx, bt=bt, kt=kt, wbt=wbt, sht=sht: loss_fn(
-                        net, model, w, bt.take(idx), kt, wbt, sht, e.gear_target_weight))
+                        net, model, w, bt.take(idx), kt, wbt, sht, e.gear_target_weight,
+                        e.plan_hold_previous))
                 history.append(total / max(count, 1))
                 epoch += 1
             gaps = scorer.gaps(net)

@@ -38,7 +38,10 @@ def _section(cfg: Config, metrics: dict) -> dict:
             {"name": "u", "shape": [n, 1],
              "meaning": "the end speed's raw output: v = lo - slack + (hi - lo + slack) "
                         "sigmoid(u + logit(p0)) within the band, p0 the speed now's place in "
-                        "it (u = 0 holds it; ecogear.ecodrive.features.end_speeds)"},
+                        "it (u = 0 holds it; ecogear.ecodrive.features.end_speeds); the "
+                        "routine reads the first step's, and a later step's p0 is that of the "
+                        "speed now or, with ecodrive.plan_hold_previous, of the plan's "
+                        "previous end speed"},
         ],
     }
 
