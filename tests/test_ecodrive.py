@@ -478,7 +478,6 @@ def test_a_zero_speed_output_holds_the_speed_now_and_torch_reads_it_as_numpy():
         assert (slope >= -1e-3).all() and (slope <= 0.25 * span + 1e-3).all()
 
 
-
 def test_a_plan_held_against_its_previous_speed_moves_its_rest_with_one_output():
     """plan_speeds: from the speed now, each step's end speed is end_speeds' of its own
     output; held against the previous end speed (ecodrive.plan_hold_previous), the first
@@ -515,6 +514,7 @@ def test_a_plan_held_against_its_previous_speed_moves_its_rest_with_one_output()
     assert (lower[:, 4:-6] < held[:, 4:-6] - 0.01).all()  # the rest follows the dip
     lower_now = plan_speeds(dip, *t[1:]).numpy()
     assert np.allclose(lower_now[:, 5:], plan_speeds(zero, *t[1:]).numpy()[:, 5:])
+
 
 def test_the_network_exports_its_continuous_head_and_the_reader_accepts_only_that():
     import onnx

@@ -228,7 +228,7 @@ def test_each_compiled_function_is_compiled_once_as_the_windows_grow(setup, monk
     """The window set grows every round and the rollouts' first step has a speed without a
     gradient; neither may compile a graph again (dynamic=False compiles one per shape and
     grad mode, ~30 s each from a cold cache), with the plans read from the speed now or
-    from their previous speed (truck12's preset). Counted by a backend that runs the traced
+    from their previous speed (the default). Counted by a backend that runs the traced
     graph as it is."""
     from collections import Counter
 
