@@ -457,10 +457,13 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # seeds 0-4 `regional` median 0.70 -> 0.58 %, `epa65` 0.39 -> 0.30 %; each rollout
         # start at its own time weight: `regional` 0.58 (0.67) -> 0.51 (0.55) % over seeds
         # 0-4; rollouts of 30 steps (the horizon) instead of 20: `regional` -> 0.44 (0.51),
-        # `epa65` 0.29 (0.35) -> 0.26 (0.27) % (docs/ecodrive.md)
+        # `epa65` 0.29 (0.35) -> 0.26 (0.27) % (docs/ecodrive.md); with the plans held
+        # against their previous speed, rollouts of 40 steps for 45 epochs (the same steps a
+        # training): over seeds 0-9 `epa65` 0.20 (0.32) -> 0.19 (0.26), the unseen routes'
+        # worst 0.31 -> 0.24, `regional` 0.35 (0.46) -> 0.33 (0.43) %
         "ecodrive": {"rollout_gear_target_weight": 100.0, "rollout_step_gear_weight": 100.0,
                      "rollout_ema_decay": 0.97, "rollout_start_time_weights": True,
-                     "rollout_steps": 30},
+                     "rollout_steps": 40, "rollout_epochs": 45},
     },
 }
 
