@@ -151,15 +151,16 @@ def plan_cost(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
               grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, mask: torch.Tensor,
               last: torch.Tensor, time_w: torch.Tensor, gear0: torch.Tensor,
               k: torch.Tensor | float, shift: torch.Tensor | float = 1.0,
-              hold_previous: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-    """(window_cost, b) of the plan a network's outputs (B, K, G + 1) make from v0 (B,): the
-    gears b = softmax(k z), the end speeds in the band (plan_speeds); last (B,) the steps
-    with authority."""
+              hold_previous: bool = False
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(window_cost, b, v) of the plan a network's outputs (B, K, G + 1) make from v0 (B,):
+    the gears b = softmax(k z), the speeds v (B, K + 1) in the band (plan_speeds); last (B,)
+    the steps with authority."""
     g = gear0.shape[-1]
     b = torch.softmax(k * out[..., :g], dim=-1)
     v = plan_speeds(out[..., g], hi, lo, v0, hold_previous)
     v_last = v.gather(1, last[:, None])[:, 0]
-    return window_cost(model, w, b, v, grade, lo, mask, time_w, gear0, v_last, shift), b
+    return window_cost(model, w, b, v, grade, lo, mask, time_w, gear0, v_last, shift), b, v
 
 
 @torch.no_grad()
@@ -178,16 +179,14 @@ def best_gears(model: StepModel, w: Weights, v: torch.Tensor, grade: torch.Tenso
     return viterbi(c, s, gear0)
 
 
-def gear_target_loglik(model: StepModel, w: Weights, out: torch.Tensor, v0: torch.Tensor,
-                       grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
-                       mask: torch.Tensor, gear0: torch.Tensor, k: torch.Tensor | float,
-                       weight: float, shift: torch.Tensor | float = 1.0,
-                       hold_previous: bool = False) -> torch.Tensor:
+def gear_target_loglik(model: StepModel, w: Weights, out: torch.Tensor, v: torch.Tensor,
+                       grade: torch.Tensor, mask: torch.Tensor, gear0: torch.Tensor,
+                       k: torch.Tensor | float, weight: float,
+                       shift: torch.Tensor | float = 1.0) -> torch.Tensor:
     """Per window (B,): `weight` times the log-likelihood of best_gears at the plan's own
-    end speeds under the plan's gears softmax(k z), averaged over the steps with authority
-    (a loss subtracts it: the gears' cross-entropy)."""
+    speeds v (B, K + 1, plan_cost's) under the plan's gears softmax(k z), averaged over the
+    steps with authority (a loss subtracts it: the gears' cross-entropy)."""
     g = gear0.shape[-1]
-    v = plan_speeds(out[..., g], hi, lo, v0, hold_previous).detach()
-    best = best_gears(model, w, v, grade, mask, gear0, shift)
+    best = best_gears(model, w, v.detach(), grade, mask, gear0, shift)
     logp = torch.log_softmax(k * out[..., :g], dim=-1).gather(-1, best[..., None])[..., 0]
     return weight * (logp * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)

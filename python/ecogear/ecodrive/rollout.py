@@ -44,7 +44,6 @@ from .loss import (
     best_gears,
     gear_target_loglik,
     plan_cost,
-    plan_speeds,
     window_cost,
 )
 from .mission import Mission, band
@@ -192,15 +191,13 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
     out = net.outputs(x)
     n = r.steps[p]  # the terminal window's steps with authority
     mask = (torch.arange(r.hi.shape[1])[None] < n[:, None]).to(torch.float32)
-    tail = (_terminal_compiled if compiled else _terminal)(
+    tail, plan = (_terminal_compiled if compiled else _terminal)(
         model, w, out, v, g, r.grade[p], r.hi[p], r.lo[p], mask, n, time_w, k, w_binary,
         w_gear, hold_previous)
     handed = -w.terminal_ke * 0.5 * model.delta_m * v * v / w.scale_j
     loss = total + torch.where(alive, tail, handed)
     if w_step_gear > 0.0 and length:
         steps = torch.stack(alives, dim=1).to(torch.float32)
-        plan = plan_speeds(out[..., g_count].detach(), r.hi[p], r.lo[p], v.detach(),
-                           hold_previous)[:, 1:]
         in_plan = mask * alive[:, None]
         # the exact best gears with the speeds held (ecogear.ecodrive.loss.best_gears) of
         # the speeds driven, then of the terminal plan's, so that the last steps driven
@@ -208,7 +205,7 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
         # energies (the rollouts train the speed), so this is how a driven step's gear
         # learns what suits what is driven
         best = best_gears(
-            model, w, torch.cat([torch.stack(speeds, dim=1), plan], dim=1),
+            model, w, torch.cat([torch.stack(speeds, dim=1), plan[:, 1:].detach()], dim=1),
             torch.cat([torch.stack(grades, dim=1), r.grade[p]], dim=1),
             torch.cat([steps, in_plan], dim=1), g_start)[:, :length]
         logp = torch.log_softmax(k * torch.stack(logits, dim=1), dim=-1)
@@ -220,17 +217,17 @@ def rollout_loss(net: GearNet, model: StepModel, w: Weights, r: Roads, point: to
 def _terminal(model: StepModel, w: Weights, out: torch.Tensor, v: torch.Tensor,
               g: torch.Tensor, grade: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
               mask: torch.Tensor, n: torch.Tensor, time_w: torch.Tensor, k: float,
-              w_binary: float, w_gear: float, hold_previous: bool = False) -> torch.Tensor:
+              w_binary: float, w_gear: float, hold_previous: bool = False
+              ) -> tuple[torch.Tensor, torch.Tensor]:
     """The terminal cost (B,): the relaxed plan of the window after the last step (n its
     steps with authority, mask them as (B, K) floats) and its binary penalty, less w_gear
-    times its gears' target log-likelihood."""
-    tail, b = plan_cost(model, w, out, v, grade, hi, lo, mask, n, time_w, g, k,
-                        hold_previous=hold_previous)
+    times its gears' target log-likelihood; and the plan's speeds (B, K + 1)."""
+    tail, b, speeds = plan_cost(model, w, out, v, grade, hi, lo, mask, n, time_w, g, k,
+                                hold_previous=hold_previous)
     tail = tail + w_binary * binary_penalty(b)
     if w_gear > 0.0:
-        tail = tail - gear_target_loglik(model, w, out, v, grade, hi, lo, mask, g, k, w_gear,
-                                         hold_previous=hold_previous)
-    return tail
+        tail = tail - gear_target_loglik(model, w, out, speeds, grade, mask, g, k, w_gear)
+    return tail, speeds
 
 
 def _drive(model: StepModel, w: Weights, first: torch.Tensor, v: torch.Tensor,

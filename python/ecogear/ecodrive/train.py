@@ -102,14 +102,14 @@ def _loss(net: GearNet, model: StepModel, w: Weights, bt: _Batch, k: torch.Tenso
     speeds (ecogear.ecodrive.loss.best_gears); hold_previous: how the plans' later end
     speeds are read (ecogear.ecodrive.loss.plan_speeds)."""
     out = net.outputs(bt.x)
-    cost, b = plan_cost(model, w, out, bt.v0, bt.grade, bt.hi, bt.lo, bt.mask, bt.last,
+    cost, b, v = plan_cost(model, w, out, bt.v0, bt.grade, bt.hi, bt.lo, bt.mask, bt.last,
                         bt.time_w, bt.gear0, k, shift, hold_previous)
     # the kinetic energy the window starts with is a constant: taken out for readable losses
     ke0 = w.terminal_ke * 0.5 * model.delta_m * bt.v0 ** 2 / w.scale_j
     loss = cost + ke0 + w_binary * binary_penalty(b)
     if w_gear > 0.0:
-        loss = loss - gear_target_loglik(model, w, out, bt.v0, bt.grade, bt.hi, bt.lo,
-                                         bt.mask, bt.gear0, k, w_gear, shift, hold_previous)
+        loss = loss - gear_target_loglik(model, w, out, v, bt.grade, bt.mask, bt.gear0, k,
+                                         w_gear, shift)
     return loss.mean()
 
 
